@@ -125,12 +125,21 @@ class ModuleSignals:
         dt = np.diff(t)
         return np.concatenate([dt[:1], dt])
 
+    def increment_intervals_s(self) -> FloatArray:
+        """The device interval each increment covers: the sample interval, except after a lost
+        frame, where the increment still covers one frame (the median interval), not the gap."""
+        dt = self.intervals_s()
+        return np.minimum(dt, float(np.median(dt)))
+
     def gyro_rates(self) -> FloatArray | None:
-        """Angular rate (rad/s) per sample, from rates or from increments over each interval."""
+        """Angular rate (rad/s) per sample, from rates or from increments over their interval.
+
+        Across a lost frame the filter kernel bridges the gap's rotation from these rates.
+        """
         if self.gyr_rad_s is not None:
             return self.gyr_rad_s
         if self.gyr_increment_rad is not None:
-            return self.gyr_increment_rad / self.intervals_s()[:, None]
+            return self.gyr_increment_rad / self.increment_intervals_s()[:, None]
         return None
 
     def specific_force(self) -> FloatArray | None:
@@ -138,7 +147,7 @@ class ModuleSignals:
         if self.acc_m_s2 is not None:
             return self.acc_m_s2
         if self.vel_increment_m_s is not None:
-            return self.vel_increment_m_s / self.intervals_s()[:, None]
+            return self.vel_increment_m_s / self.increment_intervals_s()[:, None]
         return None
 
     def slice(self, start: int, stop: int) -> ModuleSignals:

@@ -1,0 +1,140 @@
+"""One module's orientation from arrays: the public convenience over the filter object.
+
+It adds what a batch analysis can know and a live one cannot yet: the initial still period
+(detected automatically) gives Eq. 1's gyro offset and the starting orientation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fusion.calibration import initial_still_period
+from fusion.filter import DoubleStageFilter, FilterDiagnostics, FusionParams
+from fusion.recording import ModuleSignals
+from fusion.rotations import FloatArray, quat_from_acc_mag
+from fusion.settings import FilterSettings
+
+__all__ = ["ModuleEstimate", "estimate_module", "estimate_orientation"]
+
+
+@dataclass(frozen=True)
+class ModuleEstimate:
+    """Orientation of one module plus what it rests on."""
+
+    quat: FloatArray
+    diagnostics: FilterDiagnostics
+    still: tuple[int, int] | None
+    gyro_offset_rad_s: FloatArray
+
+
+def _as_params(params: FusionParams | FilterSettings | None) -> FusionParams:
+    if params is None:
+        return FusionParams()
+    if isinstance(params, FilterSettings):
+        return FusionParams(settings=params)
+    return params
+
+
+def _intervals(n: int, rate_hz: float | None, timestamps: Any) -> tuple[FloatArray, FloatArray]:
+    if timestamps is not None:
+        t = np.asarray(timestamps, dtype=np.float64).reshape(-1)
+        if t.size != n:
+            raise ValueError(f"timestamps has {t.size} samples, data has {n}")
+        if n > 1 and np.any(np.diff(t) <= 0):
+            raise ValueError("timestamps must be strictly increasing")
+    else:
+        if rate_hz is None or not rate_hz > 0:
+            raise ValueError("give rate_hz > 0 or timestamps")
+        t = np.arange(n) / float(rate_hz)
+    # the first sample has no interval before it: the initial orientation is its own
+    return t, np.concatenate([[0.0], np.diff(t)])
+
+
+def _mean_vector(a: FloatArray, ok: np.ndarray) -> FloatArray | None:
+    sel = a[ok & np.all(np.isfinite(a), axis=1)]
+    return sel.mean(axis=0) if len(sel) else None
+
+
+def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatArray,
+                    params: FusionParams, *, gyr_valid: Any = None, acc_valid: Any = None,
+                    mag_valid: Any = None) -> ModuleEstimate:
+    """The batch analysis of one module on arrays (see :func:`estimate_orientation`)."""
+    gyr = np.ascontiguousarray(gyr, dtype=np.float64)
+    acc = np.ascontiguousarray(acc, dtype=np.float64)
+    n = gyr.shape[0]
+    g_ok = np.all(np.isfinite(gyr), 1) if gyr_valid is None else np.asarray(gyr_valid, bool)
+    a_ok = np.all(np.isfinite(acc), 1) if acc_valid is None else np.asarray(acc_valid, bool)
+    still = initial_still_period(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok)
+
+    offset: Any = params.gyro_offset_rad_s
+    if isinstance(offset, str) and offset == "auto":
+        cal_off = None if params.calibration is None else params.calibration.gyro_offset_rad_s
+        if still is not None:
+            s0, s1 = still
+            offset = _mean_vector(gyr[s0:s1], g_ok[s0:s1])
+        else:
+            offset = cal_off
+    elif isinstance(offset, str):
+        raise ValueError(f"gyro_offset_rad_s must be 'auto', None or a 3-vector, not {offset}")
+    offset_arr = np.zeros(3) if offset is None else np.asarray(offset, float).reshape(3)
+
+    mag_arr = None if mag is None else np.ascontiguousarray(mag, dtype=np.float64)
+    m_ok = None
+    if mag_arr is not None:
+        m_ok = (np.all(np.isfinite(mag_arr), 1) if mag_valid is None
+                else np.asarray(mag_valid, bool))
+    q_init = params.initial_orientation
+    if q_init is None and still is not None:
+        s0, s1 = still
+        a_mean = _mean_vector(acc[s0:s1], a_ok[s0:s1])
+        m_mean = None
+        if mag_arr is not None and m_ok is not None:
+            cal = mag_arr if params.calibration is None else params.calibration.apply_mag(mag_arr)
+            m_mean = _mean_vector(np.asarray(cal[s0:s1]), m_ok[s0:s1])
+        if a_mean is not None and (mag_arr is None or m_mean is not None):
+            q_init = quat_from_acc_mag(a_mean, m_mean)
+
+    filt = DoubleStageFilter(params.settings, params.calibration, gyro_offset_rad_s=offset_arr,
+                             initial_orientation=q_init, use_magnetometer=mag_arr is not None)
+    q = filt.update(gyr, acc, mag_arr, dt, gyr_valid=g_ok, acc_valid=a_ok, mag_valid=m_ok)
+    return ModuleEstimate(q.reshape(n, 4), filt.diagnostics, still, offset_arr)
+
+
+def estimate_orientation(gyr: Any, acc: Any, mag: Any, rate_hz: float | None,
+                         params: FusionParams | FilterSettings | None = None, *,
+                         timestamps: Any = None) -> FloatArray:
+    """Orientation of one module, (N,4) ``[w,x,y,z]`` sensor → ENU.
+
+    Args:
+        gyr: (N,3) angular rate, rad/s.
+        acc: (N,3) specific force, m/s².
+        mag: (N,3) magnetic field in any consistent unit, or ``None`` for the 6-axis form
+            (heading then arbitrary: it starts from the sensor's y axis as north).
+        rate_hz: sampling rate; ignored when ``timestamps`` (s) are given.
+        params: :class:`FilterSettings` or :class:`FusionParams` (settings, calibration
+            record, gyro offset, initial orientation).
+    """
+    p = _as_params(params)
+    gyr_arr = np.asarray(gyr, dtype=np.float64)
+    if gyr_arr.ndim != 2 or gyr_arr.shape[1] != 3:
+        raise ValueError(f"gyr must be (N, 3), got {gyr_arr.shape}")
+    t, dt = _intervals(gyr_arr.shape[0], rate_hz, timestamps)
+    return estimate_arrays(gyr_arr, acc, mag, t, dt, p).quat
+
+
+def estimate_module(signals: ModuleSignals,
+                    params: FusionParams | FilterSettings | None = None) -> ModuleEstimate:
+    """Orientation of one module of a :class:`~fusion.recording.Recording`, masks honoured."""
+    p = _as_params(params)
+    gyr = signals.gyro_rates()
+    acc = signals.specific_force()
+    if gyr is None or acc is None:
+        raise ValueError(f"{signals.module}: the fusion needs gyroscope and accelerometer data")
+    dt = signals.intervals_s().copy()
+    dt[0] = 0.0  # the initial orientation is that of the first sample
+    return estimate_arrays(gyr, acc, signals.mag, signals.time_s, dt, p,
+                           gyr_valid=signals.gyr_valid, acc_valid=signals.acc_valid,
+                           mag_valid=signals.mag_valid)

@@ -1,0 +1,192 @@
+"""Stage 1 of the double-stage algorithm as an object: streaming and batch, one code path.
+
+``DoubleStageFilter`` holds settings (frozen), a state (saved and restored as
+:class:`FilterState`) and read-only diagnostics. ``update`` takes one sample or a chunk; a
+recording split in chunks gives bit-identical output to one batch call with the same state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from fusion import kernel
+from fusion.rotations import FloatArray
+from fusion.settings import FilterSettings
+
+if TYPE_CHECKING:
+    from fusion.calibration import CalibrationRecord
+
+__all__ = ["DoubleStageFilter", "FilterDiagnostics", "FilterState", "FusionParams"]
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """What ``estimate_orientation`` may be told beyond the data.
+
+    ``gyro_offset_rad_s``: Eq. 1's ω_off. ``"auto"`` estimates it from the initial still
+    period (detected automatically), else the calibration record's, else zero. An explicit
+    3-vector wins; ``None`` means no offset removal.
+    """
+
+    settings: FilterSettings = field(default_factory=FilterSettings)
+    calibration: CalibrationRecord | None = None
+    gyro_offset_rad_s: Any = "auto"
+    initial_orientation: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class FilterState:
+    """A snapshot of the filter's memory; ``to_dict``/``from_dict`` make it JSON-able."""
+
+    vector: FloatArray
+
+    @property
+    def orientation(self) -> FloatArray:
+        return self.vector[kernel.S_Q:kernel.S_Q + 4].copy()
+
+    @property
+    def integral_term_rad_s(self) -> FloatArray:
+        """The raw integral ∫σ_λ dt (multiply by K_i for the learnt gyro-offset correction)."""
+        return self.vector[kernel.S_INTEGRAL:kernel.S_INTEGRAL + 3].copy()
+
+    @property
+    def initialised(self) -> bool:
+        return bool(self.vector[kernel.S_INIT] > 0.5)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"version": 1, "vector": [float(v) for v in self.vector]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FilterState:
+        vec = np.asarray(d["vector"], dtype=np.float64)
+        if d.get("version") != 1 or vec.shape != (kernel.STATE_SIZE,):
+            raise ValueError("not a version-1 filter state")
+        return cls(vec)
+
+
+@dataclass(frozen=True)
+class FilterDiagnostics:
+    """Per-sample flags of the last update and their counts, for quality panels."""
+
+    flags: np.ndarray
+
+    def share(self, flag: int) -> float:
+        return float(np.mean((self.flags & flag) != 0)) if self.flags.size else 0.0
+
+    @property
+    def accelerometer_ignored_share(self) -> float:
+        return 1.0 - self.share(kernel.F_ACC_USED)
+
+    @property
+    def magnetometer_used_share(self) -> float:
+        return self.share(kernel.F_MAG_USED)
+
+    @property
+    def gyro_bridged_samples(self) -> int:
+        return int(np.count_nonzero(self.flags & kernel.F_GYR_BRIDGED))
+
+    @property
+    def gaps(self) -> int:
+        return int(np.count_nonzero(self.flags & kernel.F_GAP))
+
+
+def _rows(a: Any, n: int, name: str) -> FloatArray:
+    arr = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3)
+    if arr.shape[0] != n:
+        raise ValueError(f"{name} has {arr.shape[0]} samples, gyro has {n}")
+    return arr
+
+
+def _mask(m: Any, data: FloatArray) -> np.ndarray:
+    finite = np.all(np.isfinite(data), axis=1)
+    if m is None:
+        return finite
+    return np.asarray(m, dtype=np.bool_).reshape(-1) & finite
+
+
+class DoubleStageFilter:
+    """Paper stage 1 (Eqs. 1–7) for one module.
+
+    Args:
+        settings: gains and time constants (rate-independent; see :class:`FilterSettings`).
+        calibration: magnetometer hard/soft iron and gyro offset of this module.
+        gyro_offset_rad_s: Eq. 1's ω_off; overrides the calibration record's.
+        initial_orientation: start here instead of at the first accelerometer(+magnetometer)
+            sample; ``estimate_orientation`` passes the mean of the initial still period.
+        use_magnetometer: False runs the 6-axis form (heading from the gyro alone).
+    """
+
+    def __init__(self, settings: FilterSettings | None = None,
+                 calibration: CalibrationRecord | None = None, *,
+                 gyro_offset_rad_s: Any = None,
+                 initial_orientation: Any = None,
+                 use_magnetometer: bool = True) -> None:
+        self.settings = settings or FilterSettings()
+        self.calibration = calibration
+        offset = gyro_offset_rad_s
+        if offset is None and calibration is not None:
+            offset = calibration.gyro_offset_rad_s
+        self.gyro_offset_rad_s = (np.zeros(3) if offset is None
+                                  else np.asarray(offset, dtype=np.float64).reshape(3))
+        self.use_magnetometer = use_magnetometer
+        self._coeffs = self.settings.coefficients(use_magnetometer)
+        self._state = kernel.new_state(
+            None if initial_orientation is None else np.asarray(initial_orientation))
+        self._diagnostics = FilterDiagnostics(np.zeros(0, dtype=np.uint8))
+
+    # -- state -------------------------------------------------------------------------------
+    @property
+    def state(self) -> FilterState:
+        return FilterState(self._state.copy())
+
+    def restore(self, state: FilterState) -> None:
+        if state.vector.shape != (kernel.STATE_SIZE,):
+            raise ValueError("state vector has the wrong size")
+        self._state = state.vector.copy()
+
+    @property
+    def diagnostics(self) -> FilterDiagnostics:
+        return self._diagnostics
+
+    # -- processing --------------------------------------------------------------------------
+    def update(self, gyr_rad_s: Any, acc_m_s2: Any, mag: Any, dt_s: Any, *,
+               gyr_valid: Any = None, acc_valid: Any = None,
+               mag_valid: Any = None) -> FloatArray:
+        """Filter one sample (3-vectors, scalar Δt) or a chunk ((N,3) arrays, (N,) Δt).
+
+        ``dt_s`` is the interval ending at each sample. Returns (N,4) or (4,) quaternions,
+        sensor → ENU (NaN until the first usable accelerometer sample when the filter was
+        not given an initial orientation). Invalid or non-finite samples are skipped (gyro:
+        bridged), never an error.
+        """
+        single = np.ndim(dt_s) == 0
+        dt = np.ascontiguousarray(dt_s, dtype=np.float64).reshape(-1)
+        n = dt.size
+        gyr = _rows(gyr_rad_s, n, "gyro") - self.gyro_offset_rad_s
+        acc = _rows(acc_m_s2, n, "accelerometer")
+        use_mag = self.use_magnetometer and mag is not None
+        if use_mag:
+            mag_arr = _rows(mag, n, "magnetometer")
+            if self.calibration is not None:
+                mag_arr = np.ascontiguousarray(self.calibration.apply_mag(mag_arr))
+        else:
+            mag_arr = np.zeros((n, 3))
+        coeffs = self._coeffs if use_mag else self.settings.coefficients(False)
+        q = np.empty((n, 4))
+        flags = np.empty(n, dtype=np.uint8)
+        kernel.run_filter(gyr, acc, mag_arr, dt,
+                          _mask(gyr_valid, gyr), _mask(acc_valid, acc),
+                          _mask(mag_valid, mag_arr) if use_mag else np.zeros(n, np.bool_),
+                          coeffs, self._state, q, flags)
+        self._diagnostics = FilterDiagnostics(flags)
+        return q[0] if single else q
+
+
+def warm_up() -> None:
+    """Compile (or load from cache) the kernel now, not on a clinician's first click."""
+    f = DoubleStageFilter(initial_orientation=np.array([1.0, 0.0, 0.0, 0.0]))
+    f.update(np.zeros((2, 3)), np.tile([0.0, 0.0, 9.81], (2, 1)),
+             np.tile([0.0, 20.0, -40.0], (2, 1)), np.full(2, 0.005))
