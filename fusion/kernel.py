@@ -86,6 +86,32 @@ def _init_from_vectors(acc: np.ndarray, mag: np.ndarray, use_mag: bool,
 
 
 @numba.njit(**_JIT)
+def _rotate_by(q0: float, q1: float, q2: float, q3: float, a: float, p: float, t: float,
+               exact: bool) -> tuple[float, float, float, float]:
+    """Eq. 7: turn q by the body-frame angular displacement σ = [α, φ, θ], normalised.
+
+    ``exact``: q ⊗ exp(σ/2). Otherwise the paper's first-order step q + ½·q⊗[0, σ] with
+    row 3 as the product gives it, φq0 − θq1 + αq3 (printed with −αq3).
+    """
+    if exact:
+        ang = math.sqrt(a * a + p * p + t * t)
+        c = math.cos(0.5 * ang)
+        k = math.sin(0.5 * ang) / ang if ang > 1e-12 else 0.5
+        dw, dx, dy, dz = c, a * k, p * k, t * k
+        n0 = q0 * dw - q1 * dx - q2 * dy - q3 * dz
+        n1 = q0 * dx + q1 * dw + q2 * dz - q3 * dy
+        n2 = q0 * dy - q1 * dz + q2 * dw + q3 * dx
+        n3 = q0 * dz + q1 * dy - q2 * dx + q3 * dw
+    else:
+        n0 = q0 + 0.5 * (-a * q1 - p * q2 - t * q3)
+        n1 = q1 + 0.5 * (a * q0 + t * q2 - p * q3)
+        n2 = q2 + 0.5 * (p * q0 - t * q1 + a * q3)
+        n3 = q3 + 0.5 * (t * q0 + p * q1 - a * q2)
+    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    return n0 / nn, n1 / nn, n2 / nn, n3 / nn
+
+
+@numba.njit(**_JIT)
 def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray,
                gyr_ok: np.ndarray, acc_ok: np.ndarray, mag_ok: np.ndarray,
                coeffs: np.ndarray, state: np.ndarray,
@@ -163,10 +189,14 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
         if last_dt <= 0.0 or h <= 1.5 * last_dt:
             last_dt = h
 
+        # The corrections compare sample i's measurements with the orientation the gyro
+        # predicts for sample i (not the previous one, which would lag by one sample).
+        p0, p1, p2, p3 = _rotate_by(q0, q1, q2, q3, gx * h, gy * h, gz * h, exact)
+
         # Earth up in sensor axes: third row of the DCM, i.e. Eq. 2's [0,0,1]·DCM
-        vx = 2.0 * (q1 * q3 - q0 * q2)
-        vy = 2.0 * (q2 * q3 + q0 * q1)
-        vz = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+        vx = 2.0 * (p1 * p3 - p0 * p2)
+        vy = 2.0 * (p2 * p3 + p0 * p1)
+        vz = p0 * p0 - p1 * p1 - p2 * p2 + p3 * p3
 
         ex = 0.0
         ey = 0.0
@@ -197,17 +227,17 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
             if mn > 0.0:
                 mx, my, mz = mx / mn, my / mn, mz / mn
                 # field in earth axes: DCM · h
-                hx = (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * mx \
-                    + 2.0 * (q1 * q2 - q0 * q3) * my + 2.0 * (q1 * q3 + q0 * q2) * mz
-                hy = 2.0 * (q1 * q2 + q0 * q3) * mx \
-                    + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * my \
-                    + 2.0 * (q2 * q3 - q0 * q1) * mz
+                hx = (p0 * p0 + p1 * p1 - p2 * p2 - p3 * p3) * mx \
+                    + 2.0 * (p1 * p2 - p0 * p3) * my + 2.0 * (p1 * p3 + p0 * p2) * mz
+                hy = 2.0 * (p1 * p2 + p0 * p3) * mx \
+                    + (p0 * p0 - p1 * p1 + p2 * p2 - p3 * p3) * my \
+                    + 2.0 * (p2 * p3 - p0 * p1) * mz
                 hz = vx * mx + vy * my + vz * mz
                 bn = math.sqrt(hx * hx + hy * hy)  # horizontal (north) component
                 # reference b = [0, bn, hz] back in sensor axes: ĥ = DCMᵀ · b
-                rx = 2.0 * (q1 * q2 + q0 * q3) * bn + vx * hz
-                ry = (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * bn + vy * hz
-                rz = 2.0 * (q2 * q3 - q0 * q1) * bn + vz * hz
+                rx = 2.0 * (p1 * p2 + p0 * p3) * bn + vx * hz
+                ry = (p0 * p0 - p1 * p1 + p2 * p2 - p3 * p3) * bn + vy * hz
+                rz = 2.0 * (p2 * p3 - p0 * p1) * bn + vz * hz
                 if heading_only:
                     # heading error alone, sin ψ = east part of the horizontal field, about
                     # the earth vertical: no tilt, and a gain that does not fade with the dip
@@ -233,23 +263,8 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
         ay_ = (gy + kp * ey + ki * iy) * h
         az_ = (gz + kp * ez + ki * iz) * h
 
-        # --- Eq. 7: quaternion update, q ⊗ [0, σ]
-        if exact:
-            ang = math.sqrt(ax_ * ax_ + ay_ * ay_ + az_ * az_)
-            c = math.cos(0.5 * ang)
-            k = math.sin(0.5 * ang) / ang if ang > 1e-12 else 0.5
-            dw, dx, dy, dz = c, ax_ * k, ay_ * k, az_ * k
-            n0 = q0 * dw - q1 * dx - q2 * dy - q3 * dz
-            n1 = q0 * dx + q1 * dw + q2 * dz - q3 * dy
-            n2 = q0 * dy - q1 * dz + q2 * dw + q3 * dx
-            n3 = q0 * dz + q1 * dy - q2 * dx + q3 * dw
-        else:
-            n0 = q0 + 0.5 * (-ax_ * q1 - ay_ * q2 - az_ * q3)
-            n1 = q1 + 0.5 * (ax_ * q0 + az_ * q2 - ay_ * q3)
-            n2 = q2 + 0.5 * (ay_ * q0 - az_ * q1 + ax_ * q3)
-            n3 = q3 + 0.5 * (az_ * q0 + ay_ * q1 - ax_ * q2)
-        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-        q0, q1, q2, q3 = n0 / nn, n1 / nn, n2 / nn, n3 / nn
+        # --- Eq. 7: quaternion update q ⊗ [0, σ], normalised
+        q0, q1, q2, q3 = _rotate_by(q0, q1, q2, q3, ax_, ay_, az_, exact)
 
         q_out[i, 0] = q0
         q_out[i, 1] = q1
