@@ -15,10 +15,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fusion import kernel
-from fusion.agreement import AgreementStats, OrientationAgreement, compare_angles, \
-    compare_orientations
-from fusion.chain import ChainAlignment, align_chain, joint_angles, segment_orientations, \
-    trajectory_points
+from fusion.agreement import (
+    AgreementStats,
+    OrientationAgreement,
+    compare_angles,
+    compare_orientations,
+)
+from fusion.chain import (
+    ChainAlignment,
+    align_chain,
+    joint_angles,
+    segment_orientations,
+    trajectory_points,
+)
 from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams

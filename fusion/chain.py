@@ -161,4 +161,4 @@ def joint_angles(q_segments: Mapping[str, FloatArray],
 def trajectory_points(q: FloatArray, point: FloatArray | None = None) -> FloatArray:
     """Paper Eq. 11: the point [0, 0, −1] carried by each sample's DCM, in earth axes."""
     p = np.array([0.0, 0.0, -1.0]) if point is None else np.asarray(point, dtype=np.float64)
-    return rotate(q, np.broadcast_to(p, np.shape(q)[:-1] + (3,)))
+    return rotate(q, np.broadcast_to(p, (*np.shape(q)[:-1], 3)))

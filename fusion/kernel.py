@@ -39,10 +39,10 @@ F_GAP = 8            # interval longer than gap_bridge_max_s
 F_NOT_INIT = 16      # no orientation yet (waiting for a valid accelerometer sample)
 F_GYR_INVALID = 32   # gyro flagged invalid (e.g. saturated) but used as measured
 
-_JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+_jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
 
-@numba.njit(**_JIT)
+@_jit
 def _init_from_vectors(acc: np.ndarray, mag: np.ndarray, use_mag: bool,
                        q_out: np.ndarray) -> bool:
     """TRIAD: up from the accelerometer, north from the magnetometer's horizontal part."""
@@ -85,7 +85,7 @@ def _init_from_vectors(acc: np.ndarray, mag: np.ndarray, use_mag: bool,
     return True
 
 
-@numba.njit(**_JIT)
+@_jit
 def _rotate_by(q0: float, q1: float, q2: float, q3: float, a: float, p: float, t: float,
                exact: bool) -> tuple[float, float, float, float]:
     """Eq. 7: turn q by the body-frame angular displacement σ = [α, φ, θ], normalised.
@@ -111,7 +111,7 @@ def _rotate_by(q0: float, q1: float, q2: float, q3: float, a: float, p: float, t
     return n0 / nn, n1 / nn, n2 / nn, n3 / nn
 
 
-@numba.njit(**_JIT)
+@_jit
 def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray,
                gyr_ok: np.ndarray, acc_ok: np.ndarray, mag_ok: np.ndarray,
                coeffs: np.ndarray, state: np.ndarray,

@@ -89,7 +89,7 @@ def quat_to_dcm(q: ArrayLike) -> FloatArray:
     ww, xx, yy, zz = w * w, x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
     wx, wy, wz = w * x, w * y, w * z
-    r = np.empty(q.shape[:-1] + (3, 3))
+    r = np.empty((*q.shape[:-1], 3, 3))
     r[..., 0, 0] = ww + xx - yy - zz
     r[..., 0, 1] = 2.0 * (xy - wz)
     r[..., 0, 2] = 2.0 * (xz + wy)

@@ -145,7 +145,7 @@ def test_pi_integral_term_learns_a_gyro_offset() -> None:
 
 
 def test_gaps_keep_their_rotation_in_the_gyro_integral() -> None:
-    q, gyr, acc, mag = constant_rate(np.array([0.0, 0.0, 1.0]), 3.0)
+    q, gyr, acc, _mag = constant_rate(np.array([0.0, 0.0, 1.0]), 3.0)
     keep = np.ones(len(q), bool)
     keep[200:210] = False  # ten dropped frames while turning at 1 rad/s (2.9° unseen)
     t = np.arange(len(q))[keep] / RATE
@@ -157,7 +157,7 @@ def test_gaps_keep_their_rotation_in_the_gyro_integral() -> None:
 
 
 def test_non_finite_gyro_samples_are_bridged_not_fatal() -> None:
-    q, gyr, acc, mag = constant_rate(np.array([0.5, 0.0, 0.0]), 2.0)
+    q, gyr, acc, _mag = constant_rate(np.array([0.5, 0.0, 0.0]), 2.0)
     bad = gyr.copy()
     bad[100:105] = np.nan
     est = run(FilterSettings(kp_per_s=0.0, ki_per_s2=0.0), bad, acc, None, q[0])
@@ -183,7 +183,8 @@ def test_stale_magnetometer_samples_keep_the_heading_gain() -> None:
     off = quat_multiply(quat_about_z(np.radians(30.0)), q[0])
     s = FilterSettings(mag_correction="heading")
     full = run(s, gyr, acc, mag, off)
-    fresh = (np.floor(np.arange(len(q)) * 75 / RATE) != np.floor((np.arange(len(q)) - 1) * 75 / RATE))
+    k = np.arange(len(q))
+    fresh = np.floor(k * 75 / RATE) != np.floor((k - 1) * 75 / RATE)
     slow = run(s, gyr, acc, mag, off, mag_valid=fresh)
     assert 0.3 < fresh.mean() < 0.45
     e_full, e_slow = heading_error_deg(full, q), heading_error_deg(slow, q)
