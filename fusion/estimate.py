@@ -6,7 +6,7 @@ It adds what a batch analysis can know and a live one cannot yet: the initial st
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -58,6 +58,21 @@ def _mean_vector(a: FloatArray, ok: np.ndarray) -> FloatArray | None:
     return sel.mean(axis=0) if len(sel) else None
 
 
+#: The end of a detected rest is where motion first exceeds the detector's thresholds; the
+#: slow onset before it would leak into the Eq. 1 offset (≈ 0.04 °/s measured on the synthetic
+#: walk, 0.35° of drift over ten steps). The averages skip this much of the rest's end.
+ONSET_MARGIN_S = 0.5
+
+
+def _settled(still: tuple[int, int] | None, time_s: FloatArray) -> tuple[int, int] | None:
+    """The still period without its last ``ONSET_MARGIN_S`` (kept whole if that leaves <1 s)."""
+    if still is None:
+        return None
+    s0, s1 = still
+    cut = int(np.searchsorted(time_s, time_s[s1 - 1] - ONSET_MARGIN_S))
+    return (s0, cut) if time_s[max(cut - 1, s0)] - time_s[s0] >= 1.0 else still
+
+
 def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatArray,
                     params: FusionParams, *, gyr_valid: Any = None, acc_valid: Any = None,
                     mag_valid: Any = None) -> ModuleEstimate:
@@ -67,7 +82,8 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
     n = gyr.shape[0]
     g_ok = np.all(np.isfinite(gyr), 1) if gyr_valid is None else np.asarray(gyr_valid, bool)
     a_ok = np.all(np.isfinite(acc), 1) if acc_valid is None else np.asarray(acc_valid, bool)
-    still = initial_still_period(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok)
+    still = _settled(initial_still_period(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok),
+                     time_s)
 
     offset: Any = params.gyro_offset_rad_s
     if isinstance(offset, str) and offset == "auto":
@@ -129,6 +145,8 @@ def estimate_module(signals: ModuleSignals,
                     params: FusionParams | FilterSettings | None = None) -> ModuleEstimate:
     """Orientation of one module of a :class:`~fusion.recording.Recording`, masks honoured."""
     p = _as_params(params)
+    if signals.gyr_increment_rad is not None and p.settings.gyro_samples != "interval_mean":
+        p = replace(p, settings=replace(p.settings, gyro_samples="interval_mean"))
     gyr = signals.gyro_rates()
     acc = signals.specific_force()
     if gyr is None or acc is None:

@@ -18,7 +18,7 @@ import numpy as np
 
 # Coefficient layout (FilterSettings.coefficients)
 C_ACC_TAU, C_ACC_W, C_MAG_W, C_KP, C_KI, C_ILIM, C_MAG_MAXDT, C_GAP, C_EXACT, C_HEADING, \
-    C_USE_MAG = range(11)
+    C_USE_MAG, C_TRAPEZOID = range(12)
 
 # State layout
 S_Q = 0          # 4: orientation quaternion, sensor → earth
@@ -132,6 +132,7 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
     exact = coeffs[C_EXACT] > 0.5
     heading_only = coeffs[C_HEADING] > 0.5
     use_mag = coeffs[C_USE_MAG] > 0.5
+    trapezoid = coeffs[C_TRAPEZOID] > 0.5
     i_max = ilim / ki if ki > 0.0 else 0.0
 
     q0, q1, q2, q3 = state[0], state[1], state[2], state[3]
@@ -178,6 +179,9 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
                 # a dropped frame: carry the rotation of the gap by the mean rate around it
                 gx, gy, gz = 0.5 * (gx + lgx), 0.5 * (gy + lgy), 0.5 * (gz + lgz)
                 flags |= F_GYR_BRIDGED
+            elif trapezoid and have_gyr:
+                # point samples: the rotation over the interval is the mean of its end rates
+                gx, gy, gz = 0.5 * (gx + lgx), 0.5 * (gy + lgy), 0.5 * (gz + lgz)
         elif g_finite:
             flags |= F_GYR_INVALID  # e.g. saturated: the clipped value is the best bound
         else:

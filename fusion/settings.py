@@ -28,6 +28,7 @@ __all__ = ["FilterSettings"]
 
 Integration = Literal["paper", "exact"]
 MagCorrection = Literal["vector", "heading"]
+GyroSamples = Literal["instantaneous", "interval_mean"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,12 @@ class FilterSettings:
         gap_bridge_max_s: a sample interval longer than this is a gap; the gyro rotation over
             a gap is bridged with the mean of the rates on both sides up to this length and
             flagged (s). Longer gaps are still integrated, and flagged. Default 0.5.
+        gyro_samples: what a gyro sample is. ``"instantaneous"`` (a sampled rate, as the
+            MPU-6050 registers): the rotation over each interval uses the mean of the rates
+            at its two ends (trapezoid; the backward rule would lag by half a sample).
+            ``"interval_mean"`` (orientation increments over the interval, strapdown):
+            the sample's own rate is exact for its interval. ``estimate_module`` picks it
+            from the recording.
     """
 
     acc_time_constant_s: float = 0.1
@@ -76,6 +83,7 @@ class FilterSettings:
     mag_correction: MagCorrection = "vector"
     max_mag_interval_s: float = 0.1
     gap_bridge_max_s: float = 0.5
+    gyro_samples: GyroSamples = "instantaneous"
 
     def __post_init__(self) -> None:
         for name in ("acc_time_constant_s", "acc_weight", "mag_weight", "kp_per_s",
@@ -86,6 +94,9 @@ class FilterSettings:
                 raise ValueError(f"{name} must be a finite number ≥ 0, got {v!r}")
         if self.integration not in ("paper", "exact"):
             raise ValueError(f"integration must be 'paper' or 'exact', got {self.integration!r}")
+        if self.gyro_samples not in ("instantaneous", "interval_mean"):
+            raise ValueError("gyro_samples must be 'instantaneous' or 'interval_mean', "
+                             f"got {self.gyro_samples!r}")
         if self.mag_correction not in ("vector", "heading"):
             raise ValueError("mag_correction must be 'vector' or 'heading', "
                              f"got {self.mag_correction!r}")
@@ -111,4 +122,5 @@ class FilterSettings:
             1.0 if self.integration == "exact" else 0.0,
             1.0 if self.mag_correction == "heading" else 0.0,
             1.0 if use_mag else 0.0,
+            1.0 if self.gyro_samples == "instantaneous" else 0.0,
         ], dtype=np.float64)
