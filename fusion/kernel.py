@@ -22,7 +22,7 @@ C_ACC_TAU, C_ACC_W, C_MAG_W, C_KP, C_KI, C_ILIM, C_MAG_MAXDT, C_GAP, C_EXACT, C_
 
 # State layout
 S_Q = 0          # 4: orientation quaternion, sensor → earth
-S_ACC_LP = 4     # 3: Eq. 4 low-passed accelerometer correction
+S_ACC_LP = 4     # 3: Eq. 4 low-passed accelerometer correction, earth axes
 S_INTEGRAL = 7   # 3: Eq. 6 integral of σ_λ (rad·s)
 S_LAST_GYR = 10  # 3: last valid gyro rate, to bridge gaps
 S_MAG_AGE = 13   # 1: time since the last fresh magnetometer sample (s)
@@ -205,7 +205,19 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
         ex = 0.0
         ey = 0.0
         ez = 0.0
-        # --- Eq. 2 and Eq. 4: accelerometer correction, low-passed
+        # Rows of the predicted DCM (sensor → earth); row 2 is the earth up in sensor axes
+        r00 = p0 * p0 + p1 * p1 - p2 * p2 - p3 * p3
+        r01 = 2.0 * (p1 * p2 - p0 * p3)
+        r02 = 2.0 * (p1 * p3 + p0 * p2)
+        r10 = 2.0 * (p1 * p2 + p0 * p3)
+        r11 = p0 * p0 - p1 * p1 + p2 * p2 - p3 * p3
+        r12 = 2.0 * (p2 * p3 - p0 * p1)
+
+        # --- Eq. 2 and Eq. 4: accelerometer correction σ_λa = v × v̂, low-passed. The low
+        # pass runs on the correction in earth axes (a horizontal tilt-error axis): in sensor
+        # axes it would smear the correction over the segment's own rotation, which turns
+        # negative feedback into positive at a few hundred °/s (measured: BROAD trial 21
+        # diverges to 145° error).
         if a_ok:
             ax, ay, az = acc[i, 0], acc[i, 1], acc[i, 2]
             an = math.sqrt(ax * ax + ay * ay + az * az)
@@ -215,12 +227,12 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
                 cy = az * vx - ax * vz
                 cz = ax * vy - ay * vx
                 wx = math.exp(-h / tau) if tau > 0.0 else 0.0
-                sx = wx * sx + (1.0 - wx) * cx
-                sy = wx * sy + (1.0 - wx) * cy
-                sz = wx * sz + (1.0 - wx) * cz
-                ex += w_acc * sx
-                ey += w_acc * sy
-                ez += w_acc * sz
+                sx = wx * sx + (1.0 - wx) * (r00 * cx + r01 * cy + r02 * cz)
+                sy = wx * sy + (1.0 - wx) * (r10 * cx + r11 * cy + r12 * cz)
+                sz = wx * sz + (1.0 - wx) * (vx * cx + vy * cy + vz * cz)
+                ex += w_acc * (r00 * sx + r10 * sy + vx * sz)  # back to sensor axes: DCMᵀ·s
+                ey += w_acc * (r01 * sx + r11 * sy + vy * sz)
+                ez += w_acc * (r02 * sx + r12 * sy + vz * sz)
                 flags |= F_ACC_USED
 
         # --- Eq. 3: magnetometer correction against a dip-free reference direction
@@ -231,17 +243,14 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
             if mn > 0.0:
                 mx, my, mz = mx / mn, my / mn, mz / mn
                 # field in earth axes: DCM · h
-                hx = (p0 * p0 + p1 * p1 - p2 * p2 - p3 * p3) * mx \
-                    + 2.0 * (p1 * p2 - p0 * p3) * my + 2.0 * (p1 * p3 + p0 * p2) * mz
-                hy = 2.0 * (p1 * p2 + p0 * p3) * mx \
-                    + (p0 * p0 - p1 * p1 + p2 * p2 - p3 * p3) * my \
-                    + 2.0 * (p2 * p3 - p0 * p1) * mz
+                hx = r00 * mx + r01 * my + r02 * mz
+                hy = r10 * mx + r11 * my + r12 * mz
                 hz = vx * mx + vy * my + vz * mz
                 bn = math.sqrt(hx * hx + hy * hy)  # horizontal (north) component
                 # reference b = [0, bn, hz] back in sensor axes: ĥ = DCMᵀ · b
-                rx = 2.0 * (p1 * p2 + p0 * p3) * bn + vx * hz
-                ry = (p0 * p0 - p1 * p1 + p2 * p2 - p3 * p3) * bn + vy * hz
-                rz = 2.0 * (p2 * p3 - p0 * p1) * bn + vz * hz
+                rx = r10 * bn + vx * hz
+                ry = r11 * bn + vy * hz
+                rz = r12 * bn + vz * hz
                 if heading_only:
                     # heading error alone, sin ψ = east part of the horizontal field, about
                     # the earth vertical: no tilt, and a gain that does not fade with the dip

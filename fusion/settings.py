@@ -38,16 +38,16 @@ class FilterSettings:
     Attributes:
         acc_time_constant_s: Eq. 4 low-pass time constant τ of the accelerometer correction
             σ_λa (s). Smooths the correction through heel strikes. 0 disables the low pass
-            (W_x = 0). Default 0.1.
+            (W_x = 0). Default 3 (long: gait accelerations average out over strides).
         acc_weight: Eq. 5 weight W'_x of the filtered accelerometer correction
             (dimensionless). 0 ignores the accelerometer. Default 1.
         mag_weight: Eq. 5 weight W'_y of the magnetometer correction σ_λh (dimensionless).
-            0 ignores the magnetometer (6-axis: heading drifts with the gyro). Default 1.
+            0 ignores the magnetometer (6-axis: heading drifts with the gyro). Default 0.4.
         kp_per_s: Eq. 6 proportional gain K_p (1/s): how fast the estimate is pulled toward
             gravity and magnetic north. 0 disables correction (pure gyro integration).
-            Default 1.
+            Default 0.1.
         ki_per_s2: Eq. 6 integral gain K_i (1/s²): the integral of the correction acts as a
-            slowly learnt gyro offset. 0 disables it. Default 0.005.
+            slowly learnt gyro offset. 0 disables it. Default 0.002.
         integral_limit_rad_s: anti-windup bound on K_i·∫σ_λ dt per axis (rad/s); it can only
             absorb gyro offsets this large. Default 0.035 (2 °/s).
         integration: Eq. 7 quaternion update. ``"paper"``: first-order update
@@ -73,14 +73,14 @@ class FilterSettings:
             from the recording.
     """
 
-    acc_time_constant_s: float = 0.1
+    acc_time_constant_s: float = 3.0
     acc_weight: float = 1.0
-    mag_weight: float = 1.0
-    kp_per_s: float = 1.0
-    ki_per_s2: float = 0.005
+    mag_weight: float = 0.4
+    kp_per_s: float = 0.1
+    ki_per_s2: float = 0.002
     integral_limit_rad_s: float = 0.035
     integration: Integration = "paper"
-    mag_correction: MagCorrection = "vector"
+    mag_correction: MagCorrection = "heading"
     max_mag_interval_s: float = 0.1
     gap_bridge_max_s: float = 0.5
     gyro_samples: GyroSamples = "instantaneous"

@@ -26,6 +26,8 @@ from fusion.settings import FilterSettings
 RATE = 200.0
 FIELD = np.array([0.0, 18.0, -45.0])  # ENU µT, dip ≈ 68° as in central Europe
 Q0 = quat_normalize(np.array([0.9, 0.1, -0.2, 0.3]))
+#: Fast gains, so that convergence tests are short; the physics does not depend on them.
+FAST = FilterSettings(kp_per_s=1.0, acc_time_constant_s=0.1, mag_weight=1.0, ki_per_s2=0.005)
 
 
 def ideal(q: np.ndarray, gyr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -98,7 +100,7 @@ def test_eq7_first_order_update_matches_exponential_map_to_third_order() -> None
 def test_eq2_accelerometer_correction_removes_a_tilt_error(mag: bool) -> None:
     q, gyr, acc, m = constant_rate(np.zeros(3), 10.0)
     tilted = quat_multiply(quat_from_rotvec([np.radians(30.0), 0.0, 0.0]), q[0])
-    est = run(FilterSettings(), gyr, acc, m if mag else None, tilted)
+    est = run(FAST, gyr, acc, m if mag else None, tilted)
     roll_pitch_err = deg(np.abs(euler_zyx(est[-1])[:2] - euler_zyx(q[-1])[:2]))
     assert deg(geodesic_angle(est[0], q[0])) > 29
     assert roll_pitch_err.max() < 0.5
@@ -113,7 +115,7 @@ def heading_error_deg(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def test_eq3_magnetometer_removes_a_heading_error_and_is_really_used(mode: str) -> None:
     q, gyr, acc, mag = constant_rate(np.zeros(3), 30.0)
     off = quat_multiply(quat_about_z(np.radians(40.0)), q[0])
-    s = FilterSettings(mag_correction=mode, mag_weight=5.0)  # type: ignore[arg-type]
+    s = replace(FAST, mag_correction=mode, mag_weight=5.0)  # type: ignore[arg-type]
     est = run(s, gyr, acc, mag, off)
     assert heading_error_deg(est[0], q[0]) > 39
     assert heading_error_deg(est[-1], q[-1]) < 1.0
@@ -171,9 +173,9 @@ def test_flagged_accelerometer_samples_do_not_tilt_the_estimate() -> None:
     corrupt[200:600] += np.array([15.0, 0.0, 0.0])  # a large linear acceleration
     ok = np.ones(len(q), bool)
     ok[200:600] = False
-    est = run(FilterSettings(), gyr, corrupt, mag, q[0], acc_valid=ok)
+    est = run(FAST, gyr, corrupt, mag, q[0], acc_valid=ok)
     assert deg(geodesic_angle(est, q)).max() < 1e-6
-    leaky = run(FilterSettings(), gyr, corrupt, mag, q[0])
+    leaky = run(FAST, gyr, corrupt, mag, q[0])
     assert deg(geodesic_angle(leaky, q)).max() > 5
 
 

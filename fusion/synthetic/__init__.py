@@ -1,0 +1,50 @@
+"""The seeded synthetic gait laboratory: the project's test bed and the demo's data.
+
+Pure numpy, deterministic for a seed. A kinematic body model driven by normative gait curves
+(:mod:`.gait_curves`, :mod:`.body`) carries seven modules (:mod:`.mounting`); the ideal
+kinematics (:mod:`.sampling`) go through sensor models (:mod:`.sensors`, :mod:`.hardware`,
+:mod:`.reference`) under one of the profiles "ideal", "clean" or "paper_hardware", for the
+protocols of paper section 2.4 (:mod:`.protocols`).
+
+>>> from fusion.synthetic import walk
+>>> session = walk(seed=0, profile="clean")
+>>> session.recording.modules["pelvis"].gyr_rad_s.shape[1]
+3
+"""
+
+from fusion.synthetic.body import BodyDims, BodyModel, GaitBout, Turn, joint_quat
+from fusion.synthetic.gait_curves import joint_curves, pelvis_curves
+from fusion.synthetic.mounting import Mount, mount_for, nominal_mount
+from fusion.synthetic.protocols import (
+    earth_field_enu,
+    figure_eight,
+    walk,
+    walk_with_turn_and_pause,
+)
+from fusion.synthetic.results import GaitEvents, SyntheticFigureEight, SyntheticWalk, Truth
+from fusion.synthetic.sensors import PROFILES, ModuleHardware, SensorProfile, draw_hardware
+
+__all__ = [
+    "PROFILES",
+    "BodyDims",
+    "BodyModel",
+    "GaitBout",
+    "GaitEvents",
+    "ModuleHardware",
+    "Mount",
+    "SensorProfile",
+    "SyntheticFigureEight",
+    "SyntheticWalk",
+    "Truth",
+    "Turn",
+    "draw_hardware",
+    "earth_field_enu",
+    "figure_eight",
+    "joint_curves",
+    "joint_quat",
+    "mount_for",
+    "nominal_mount",
+    "pelvis_curves",
+    "walk",
+    "walk_with_turn_and_pause",
+]
