@@ -8,8 +8,26 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from fusion import CalibrationRecord, Recording
+
+
+def _calibrate_suit(seed: int, profile: str, rec: Recording) -> dict[str, CalibrationRecord]:
+    """What a clinician does before the walk: a figure-eight with each module."""
+    from fusion import calibrate_module, synthetic
+
+    out = {}
+    for sig in rec.modules.values():
+        f8 = synthetic.figure_eight(seed=seed, module=sig.module, profile=profile)
+        m = next(iter(f8.recording.modules.values()))
+        out[sig.module] = calibrate_module(m.gyr_rad_s, m.acc_m_s2, m.mag, m.time_s,
+                                           module=sig.module, mag_valid=m.mag_valid,
+                                           source="synthetic figure-eight")
+    return out
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -21,18 +39,21 @@ def _demo(args: argparse.Namespace) -> int:
     t_warm = time.perf_counter() - t0
     walk = synthetic.walk(seed=args.seed, profile=args.profile)
     rec = walk.recording
+    calibrations = _calibrate_suit(args.seed, args.profile, rec)
     t1 = time.perf_counter()
-    result = analyse_recording(rec, FilterSettings(), strides=walk.stride_ranges())
+    result = analyse_recording(rec, FilterSettings(), calibrations=calibrations,
+                               strides=walk.stride_ranges())
     t_an = time.perf_counter() - t1
     n = rec.modules["pelvis"].n_samples
     rate = rec.config.sample_rate_hz or 0.0
     print(f"gaitdash demo — synthetic walk, profile '{args.profile}', seed {args.seed}: "
           f"7 modules × {n} samples at {rate:g} Hz ({n / max(rate, 1):.1f} s)")
-    print(f"analysed in {t_an * 1000:.0f} ms (kernel ready in {t_warm:.2f} s)\n")
-    print("Stage 1 — orientation vs ground truth, and agreement with the DMP (paper Eq. 10 "
-          "axes; bias [95 % limits of agreement], n_eff)")
-    hdr = (f"{'segment':<12} {'RMSE°':>6}  {'DMP roll x':>24}  {'DMP pitch y':>24}  "
-           f"{'DMP yaw z':>24}")
+    print(f"each module calibrated from its figure-eight; analysed in {t_an * 1000:.0f} ms "
+          f"(kernel ready in {t_warm:.2f} s)\n")
+    print("Stage 1 — orientation RMSE vs ground truth; agreement with the DMP per panel axis "
+          "(paper Eq. 10, Figs. 5-6):\n  RMSE, bias [95 % limits of agreement], degrees")
+    hdr = (f"{'segment':<12} {'truth°':>6}  {'DMP roll x':>24}  {'DMP pitch y':>24}  "
+           f"{'DMP yaw z':>24}  {'n':>3}")
     print(hdr)
     print("-" * len(hdr))
     for seg, q in result.sensor_quat.items():
@@ -44,10 +65,12 @@ def _demo(args: argparse.Namespace) -> int:
             if agr is None:
                 cells.append(f"{'—':>24}")
                 continue
-            s = agr.axes[axis]
-            cells.append(f"{s.bias:+5.2f} [{s.loa_low:+5.2f},{s.loa_high:+5.2f}] "
-                         f"n={s.n_eff:<4.0f}")
-        print(f"{seg:<12} {rmse:6.2f}  " + "  ".join(cells))
+            s = agr.per_axis[axis]
+            cells.append(f"{s.rmse:4.2f} {s.bias:+5.2f} [{s.loa_low:+5.2f},{s.loa_high:+5.2f}]")
+        n_units = f"{agr.per_axis['x_roll'].n_eff:3.0f}" if agr is not None else ""
+        print(f"{seg:<12} {rmse:6.2f}  " + "  ".join(cells) + f"  {n_units}")
+    print("  n: independent units behind each interval (strides; 200 Hz samples are not "
+          "independent)")
     if result.joint_angles_deg:
         print("\nStage 2 — joint angles vs ground truth (RMSE°, JCS: flexion, adduction, "
               "internal rotation)")

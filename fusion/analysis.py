@@ -9,7 +9,7 @@ quality flags that must stand beside every number.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -18,6 +18,7 @@ from fusion import kernel
 from fusion.agreement import (
     AgreementStats,
     OrientationAgreement,
+    align_heading,
     compare_angles,
     compare_orientations,
 )
@@ -25,6 +26,7 @@ from fusion.chain import (
     ChainAlignment,
     align_chain,
     joint_angles,
+    panel_orientations,
     segment_orientations,
     trajectory_points,
 )
@@ -65,7 +67,9 @@ class Analysis:
     time_s: FloatArray
     settings: FilterSettings
     sensor_quat: dict[str, FloatArray]
-    euler_deg: dict[str, FloatArray]  # paper Eq. 10 of each module: roll x, pitch y, yaw z
+    #: paper Eq. 10 (roll x, pitch y, yaw z) of each segment in the panel axes (X anterior,
+    #: Y left, Z up; zero standing) when the chain is aligned, else of the raw module
+    euler_deg: dict[str, FloatArray]
     trajectories: dict[str, FloatArray]  # paper Eq. 11
     quality: dict[str, QualityFlags]
     alignment: ChainAlignment | None = None
@@ -73,6 +77,8 @@ class Analysis:
     joint_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
     reference_agreement: dict[str, OrientationAgreement] = field(default_factory=dict)
     joint_agreement: dict[str, dict[str, AgreementStats]] = field(default_factory=dict)
+    #: what ``reference_agreement`` compares: "segment panels" or "raw modules"
+    agreement_frame: str = "raw modules"
     notes: tuple[str, ...] = ()
 
 
@@ -162,22 +168,17 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     elif estimates:
         notes.append("modules do not share one time base: joint angles not computed")
 
-    ref_agreement: dict[str, OrientationAgreement] = {}
-    align_heading = not recording.config.reference_has_magnetometer
-    for seg, est in estimates.items():
-        ref = recording.modules[seg].ref_quat
-        if ref is None:
-            continue
-        ref = np.where(recording.modules[seg].ref_valid[:, None], ref, np.nan)  # type: ignore[index]
-        ref_agreement[seg] = compare_orientations(
-            est.quat, ref, still=est.still, align=align_heading and est.still is not None,
-            strides=strides)
-
+    alignment = analysis_kw.get("alignment")
+    panels = (panel_orientations(analysis_kw["segment_quat"], alignment)  # type: ignore[arg-type]
+              if isinstance(alignment, ChainAlignment) else None)
+    ref_agreement = _reference_agreement(recording, estimates, alignment, strides)
+    if panels is not None:
+        analysis_kw["agreement_frame"] = "segment panels"
     return Analysis(
         time_s=first.time_s,
         settings=settings,
         sensor_quat=quats,
-        euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in quats.items()},
+        euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in (panels or quats).items()},
         trajectories={seg: trajectory_points(q) for seg, q in quats.items()},
         quality={seg: _quality(recording.modules[seg], e) for seg, e in estimates.items()},
         reference_agreement=ref_agreement,
@@ -202,4 +203,36 @@ def _joint_agreement(recording: Recording, angles: Mapping[str, FloatArray],
         if joint.name in angles and joint.name in ref_angles:
             out[joint.name] = compare_angles(angles[joint.name], ref_angles[joint.name],
                                              JOINT_ANGLE_NAMES[joint.kind], strides=strides)
+    return out
+
+
+def _reference_agreement(recording: Recording, estimates: Mapping[str, ModuleEstimate],
+                         alignment: object, strides: Sequence[tuple[int, int]] | None
+                         ) -> dict[str, OrientationAgreement]:
+    """Ours against the recording's reference (DMP or vendor filter), per segment and axis.
+
+    A 6-axis reference is first turned onto our heading by one constant rotation about the
+    vertical from the initial still period. With an aligned chain both sources then go through
+    the same sensor-to-segment rotation into the panel axes, so the Eq. 10 angles compared
+    are the clinical panels' (the paper's Figs. 5–6), not gimbal-locked raw module angles.
+    """
+    out: dict[str, OrientationAgreement] = {}
+    needs_heading = not recording.config.reference_has_magnetometer
+    for seg, est in estimates.items():
+        sig = recording.modules[seg]
+        if sig.ref_quat is None or sig.ref_valid is None:
+            continue
+        ref = np.where(sig.ref_valid[:, None], sig.ref_quat, np.nan)
+        offset = None
+        if needs_heading and est.still is not None:
+            ref, offset = align_heading(est.quat, ref, est.still)
+        if isinstance(alignment, ChainAlignment) and seg in alignment.segment_in_sensor:
+            ours = panel_orientations(segment_orientations({seg: est.quat}, alignment),
+                                      alignment)[seg]
+            theirs = panel_orientations(segment_orientations({seg: ref}, alignment),
+                                        alignment)[seg]
+            agr = compare_orientations(ours, theirs, strides=strides)
+        else:
+            agr = compare_orientations(est.quat, ref, strides=strides)
+        out[seg] = replace(agr, heading_offset_deg=offset)
     return out

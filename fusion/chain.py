@@ -40,6 +40,7 @@ __all__ = [
     "body_frame",
     "joint_angles",
     "mean_quaternion",
+    "panel_orientations",
     "segment_orientations",
     "trajectory_points",
     "walking_heading",
@@ -141,6 +142,25 @@ def segment_orientations(q_sensors: Mapping[str, FloatArray],
     """Segment (anatomical) orientation → earth for every aligned sensor."""
     return {seg: quat_multiply(q, alignment.segment_in_sensor[seg])
             for seg, q in q_sensors.items() if seg in alignment.segment_in_sensor}
+
+
+#: The paper's panel axes (results, section 3): X anterior (ab/adduction about it), Y left
+#: (flexion/extension), Z up (internal/external rotation) — in ISB segment coordinates.
+_PANEL_IN_SEGMENT = dcm_to_quat(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]))
+
+
+def panel_orientations(q_segments: Mapping[str, FloatArray],
+                       alignment: ChainAlignment) -> dict[str, FloatArray]:
+    """Each segment relative to the standing body frame, in the paper's panel axes.
+
+    Identity while standing; Eq. 10 of these gives the 21 per-segment Euler plots with pitch
+    (about the mediolateral axis) far from its ±90° singularity throughout gait — unlike the
+    raw module orientation, whose Eq. 10 angles depend on how each module was strapped on.
+    """
+    to_body = quat_conjugate(alignment.body_to_earth)
+    p, p_inv = _PANEL_IN_SEGMENT, quat_conjugate(_PANEL_IN_SEGMENT)
+    return {seg: quat_multiply(quat_multiply(p_inv, quat_multiply(to_body, q)), p)
+            for seg, q in q_segments.items()}
 
 
 def _jcs_angles(q_prox: FloatArray, q_dist: FloatArray, joint: Joint) -> FloatArray:
