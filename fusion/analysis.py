@@ -147,76 +147,66 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             continue
         params = FusionParams(settings=settings, calibration=calibrations.get(sig.module))
         estimates[seg] = estimate_module(sig, params)
+    if not estimates:
+        raise ValueError("no module has gyroscope and accelerometer data: nothing to fuse")
 
     quats = {seg: e.quat for seg, e in estimates.items()}
     first = next(iter(recording.modules.values()))
-    analysis_kw: dict[str, object] = {}
-    if estimates and _shares_time_base(recording) and "pelvis" in estimates:
-        still = _common_still(estimates)
-        if still is None:
-            notes.append("no common initial still period: joint angles not computed "
-                         "(the sensor-to-segment alignment needs the upright posture)")
-        else:
-            moving = np.zeros(first.n_samples, bool)
-            moving[still[1]:] = True
-            alignment = align_chain(quats, still, moving=moving if refine_heading else None)
-            segs = segment_orientations(quats, alignment)
-            angles = joint_angles(segs)
-            analysis_kw.update(alignment=alignment, segment_quat=segs, joint_angles_deg=angles)
-            analysis_kw["joint_agreement"] = _joint_agreement(recording, angles, still,
-                                                              alignment, strides)
-    elif estimates:
+    alignment: ChainAlignment | None = None
+    if not _shares_time_base(recording):
         notes.append("modules do not share one time base: joint angles not computed")
+    elif "pelvis" not in estimates:
+        notes.append("no pelvis module: the body frame, and so joint angles, need it")
+    elif (still := _common_still(estimates)) is None:
+        notes.append("no common initial still period: joint angles not computed "
+                     "(the sensor-to-segment alignment needs the upright posture)")
+    else:
+        moving = np.zeros(first.n_samples, bool)
+        moving[still[1]:] = True
+        alignment = align_chain(quats, still, moving=moving if refine_heading else None)
 
-    alignment = analysis_kw.get("alignment")
-    panels = (panel_orientations(analysis_kw["segment_quat"], alignment)  # type: ignore[arg-type]
-              if isinstance(alignment, ChainAlignment) else None)
-    ref_agreement = _reference_agreement(recording, estimates, alignment, strides)
-    if panels is not None:
-        analysis_kw["agreement_frame"] = "segment panels"
+    refs, offsets = _aligned_references(recording, estimates)
+    ours_cmp: dict[str, FloatArray] = quats
+    refs_cmp = refs
+    segs: dict[str, FloatArray] = {}
+    angles: dict[str, FloatArray] = {}
+    joint_agr: dict[str, dict[str, AgreementStats]] = {}
+    if alignment is not None:
+        segs = segment_orientations(quats, alignment)
+        angles = joint_angles(segs)
+        ours_cmp = panel_orientations(segs, alignment)
+        ref_segs = segment_orientations(refs, alignment)
+        refs_cmp = panel_orientations(ref_segs, alignment)
+        joint_agr = _joint_agreement(angles, joint_angles(ref_segs), strides)
+    ref_agr = {seg: replace(compare_orientations(ours_cmp[seg], refs_cmp[seg], strides=strides),
+                            heading_offset_deg=offset)
+               for seg, offset in offsets.items()}
     return Analysis(
         time_s=first.time_s,
         settings=settings,
         sensor_quat=quats,
-        euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in (panels or quats).items()},
+        euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in ours_cmp.items()},
         trajectories={seg: trajectory_points(q) for seg, q in quats.items()},
         quality={seg: _quality(recording.modules[seg], e) for seg, e in estimates.items()},
-        reference_agreement=ref_agreement,
+        alignment=alignment,
+        segment_quat=segs,
+        joint_angles_deg=angles,
+        reference_agreement=ref_agr,
+        joint_agreement=joint_agr,
+        agreement_frame="segment panels" if alignment is not None else "raw modules",
         notes=tuple(notes),
-        **analysis_kw,  # type: ignore[arg-type]
     )
 
 
-def _joint_agreement(recording: Recording, angles: Mapping[str, FloatArray],
-                     still: tuple[int, int], alignment: ChainAlignment,
-                     strides: Sequence[tuple[int, int]] | None
-                     ) -> dict[str, dict[str, AgreementStats]]:
-    """Joint angles from the reference orientations, aligned the same way, against ours."""
-    refs = {seg: sig.ref_quat for seg, sig in recording.modules.items()
-            if sig.ref_quat is not None}
-    if "pelvis" not in refs or len(refs) < 2:
-        return {}
-    ref_align = align_chain(refs, still)  # its own standing posture, its own heading
-    ref_angles = joint_angles(segment_orientations(refs, ref_align))
-    out: dict[str, dict[str, AgreementStats]] = {}
-    for joint in JOINTS:
-        if joint.name in angles and joint.name in ref_angles:
-            out[joint.name] = compare_angles(angles[joint.name], ref_angles[joint.name],
-                                             JOINT_ANGLE_NAMES[joint.kind], strides=strides)
-    return out
-
-
-def _reference_agreement(recording: Recording, estimates: Mapping[str, ModuleEstimate],
-                         alignment: object, strides: Sequence[tuple[int, int]] | None
-                         ) -> dict[str, OrientationAgreement]:
-    """Ours against the recording's reference (DMP or vendor filter), per segment and axis.
-
-    A 6-axis reference is first turned onto our heading by one constant rotation about the
-    vertical from the initial still period. With an aligned chain both sources then go through
-    the same sensor-to-segment rotation into the panel axes, so the Eq. 10 angles compared
-    are the clinical panels' (the paper's Figs. 5–6), not gimbal-locked raw module angles.
-    """
-    out: dict[str, OrientationAgreement] = {}
+def _aligned_references(recording: Recording, estimates: Mapping[str, ModuleEstimate]
+                        ) -> tuple[dict[str, FloatArray], dict[str, float | None]]:
+    """The recording's reference (DMP or vendor filter) for each fused module, invalid
+    samples as NaN. A 6-axis reference (the DMP has no magnetometer: arbitrary heading per
+    module) is turned onto our heading by one constant rotation about the vertical from the
+    initial still period, so both sources can share one sensor-to-segment alignment.
+    Returns the references and the heading offset (deg) applied to each."""
+    refs: dict[str, FloatArray] = {}
+    offsets: dict[str, float | None] = {}
     needs_heading = not recording.config.reference_has_magnetometer
     for seg, est in estimates.items():
         sig = recording.modules[seg]
@@ -226,13 +216,15 @@ def _reference_agreement(recording: Recording, estimates: Mapping[str, ModuleEst
         offset = None
         if needs_heading and est.still is not None:
             ref, offset = align_heading(est.quat, ref, est.still)
-        if isinstance(alignment, ChainAlignment) and seg in alignment.segment_in_sensor:
-            ours = panel_orientations(segment_orientations({seg: est.quat}, alignment),
-                                      alignment)[seg]
-            theirs = panel_orientations(segment_orientations({seg: ref}, alignment),
-                                        alignment)[seg]
-            agr = compare_orientations(ours, theirs, strides=strides)
-        else:
-            agr = compare_orientations(est.quat, ref, strides=strides)
-        out[seg] = replace(agr, heading_offset_deg=offset)
-    return out
+        refs[seg] = ref
+        offsets[seg] = offset
+    return refs, offsets
+
+
+def _joint_agreement(angles: Mapping[str, FloatArray], ref_angles: Mapping[str, FloatArray],
+                     strides: Sequence[tuple[int, int]] | None
+                     ) -> dict[str, dict[str, AgreementStats]]:
+    """Joint angles from the reference orientations, through the same alignment, vs ours."""
+    return {j.name: compare_angles(angles[j.name], ref_angles[j.name],
+                                   JOINT_ANGLE_NAMES[j.kind], strides=strides)
+            for j in JOINTS if j.name in angles and j.name in ref_angles}
