@@ -118,11 +118,14 @@ def _autocov(x: FloatArray, valid: np.ndarray) -> FloatArray:
     vv = valid.astype(np.float64)
     nfft = 1 << (2 * n - 1).bit_length()
     fx = np.fft.rfft(xv, nfft)
-    fv = np.fft.rfft(vv, nfft)
     num = np.fft.irfft(fx * np.conj(fx), nfft)[:n]
-    cnt = np.rint(np.fft.irfft(fv * np.conj(fv), nfft)[:n])
     n_valid = int(valid.sum())
     lag = np.arange(n)
+    if n_valid == n:  # no gaps: the pair count at lag k is simply n − k
+        cnt = (n - lag).astype(np.float64)
+    else:
+        fv = np.fft.rfft(vv, nfft)
+        cnt = np.rint(np.fft.irfft(fv * np.conj(fv), nfft)[:n])
     taper = np.clip((n_valid - lag) / n_valid, 0.0, 1.0)
     out = np.where(cnt > 0.5, num / np.maximum(cnt, 1.0), 0.0) * taper
     return np.asarray(out, dtype=np.float64)

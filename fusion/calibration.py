@@ -255,12 +255,29 @@ def initial_still_period(
 
     Other keyword arguments go to :func:`detect_still`.
     """
-    rests = detect_still(gyr_rad_s, acc_m_s2, time_s, min_duration_s=min_duration_s, **kwargs)
-    if not rests:
-        return None
     t = np.asarray(time_s, dtype=np.float64)
-    start, stop = rests[0]
-    return (start, stop) if t[start] - t[0] <= max_start_s else None
+    gyr = np.asarray(gyr_rad_s)
+    acc = np.asarray(acc_m_s2)
+    masks = {k: np.asarray(kwargs.pop(k))
+             for k in ("gyr_valid", "acc_valid") if kwargs.get(k) is not None}
+    # Only the beginning matters: scan a prefix, doubling it while the rest reaches its end
+    # (a ten-minute recording is then not scanned whole for its first few seconds).
+    span_s = 30.0
+    while True:
+        stop_at = int(np.searchsorted(t, t[0] + span_s))
+        whole = stop_at >= t.size
+        end = t.size if whole else stop_at
+        sub = {k: v[:end] for k, v in masks.items()}
+        rests = detect_still(gyr[:end], acc[:end], t[:end], min_duration_s=min_duration_s,
+                             **sub, **kwargs)
+        if not rests:
+            return None
+        start, stop = rests[0]
+        if t[start] - t[0] > max_start_s:
+            return None
+        if whole or stop < end - 1:
+            return (start, stop)
+        span_s *= 2.0
 
 
 def gyro_offset(
