@@ -38,7 +38,7 @@ class FilterSettings:
     Attributes:
         acc_time_constant_s: Eq. 4 low-pass time constant τ of the accelerometer correction
             σ_λa (s). Smooths the correction through heel strikes. 0 disables the low pass
-            (W_x = 0). Default 3 (long: gait accelerations average out over strides).
+            (W_x = 0). Default 8 (long: gait accelerations average out over strides).
         acc_weight: Eq. 5 weight W'_x of the filtered accelerometer correction
             (dimensionless). 0 ignores the accelerometer. Default 1.
         mag_weight: Eq. 5 weight W'_y of the magnetometer correction σ_λh (dimensionless).
@@ -73,7 +73,7 @@ class FilterSettings:
             from the recording.
     """
 
-    acc_time_constant_s: float = 3.0
+    acc_time_constant_s: float = 8.0
     acc_weight: float = 1.0
     mag_weight: float = 0.4
     kp_per_s: float = 0.1
