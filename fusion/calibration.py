@@ -258,8 +258,10 @@ def initial_still_period(
     t = np.asarray(time_s, dtype=np.float64)
     gyr = np.asarray(gyr_rad_s)
     acc = np.asarray(acc_m_s2)
-    masks = {k: np.asarray(kwargs.pop(k))
-             for k in ("gyr_valid", "acc_valid") if kwargs.get(k) is not None}
+    gyr_valid = kwargs.pop("gyr_valid", None)
+    acc_valid = kwargs.pop("acc_valid", None)
+    gv = None if gyr_valid is None else np.asarray(gyr_valid)
+    av = None if acc_valid is None else np.asarray(acc_valid)
     # Only the beginning matters: scan a prefix, doubling it while the rest reaches its end
     # (a ten-minute recording is then not scanned whole for its first few seconds).
     span_s = 30.0
@@ -267,9 +269,9 @@ def initial_still_period(
         stop_at = int(np.searchsorted(t, t[0] + span_s))
         whole = stop_at >= t.size
         end = t.size if whole else stop_at
-        sub = {k: v[:end] for k, v in masks.items()}
         rests = detect_still(gyr[:end], acc[:end], t[:end], min_duration_s=min_duration_s,
-                             **sub, **kwargs)
+                             gyr_valid=None if gv is None else gv[:end],
+                             acc_valid=None if av is None else av[:end], **kwargs)
         if not rests:
             return None
         start, stop = rests[0]

@@ -134,7 +134,7 @@ def test_pi_integral_term_learns_a_gyro_offset() -> None:
     level = np.array([1.0, 0.0, 0.0, 0.0])  # sensor x, y horizontal: the bias only tilts
     q, gyr, acc, _ = constant_rate(np.zeros(3), 60.0, level)
     bias = np.array([0.02, -0.015, 0.0])  # rad/s on the tilt axes
-    s = FilterSettings(kp_per_s=1.0, ki_per_s2=0.05, integral_limit_rad_s=0.1)
+    s = replace(FAST, kp_per_s=1.0, ki_per_s2=0.05, integral_limit_rad_s=0.1)
     p_only = run(replace(s, ki_per_s2=0.0), gyr + bias, acc, None, q[0])
     with_i = DoubleStageFilter(s, initial_orientation=q[0], use_magnetometer=False)
     dt = np.full(len(q), 1 / RATE)
