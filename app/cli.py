@@ -8,26 +8,8 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from fusion import CalibrationRecord, Recording
-
-
-def _calibrate_suit(seed: int, profile: str, rec: Recording) -> dict[str, CalibrationRecord]:
-    """What a clinician does before the walk: a figure-eight with each module."""
-    from fusion import calibrate_module, synthetic
-
-    out = {}
-    for sig in rec.modules.values():
-        f8 = synthetic.figure_eight(seed=seed, module=sig.module, profile=profile)
-        m = next(iter(f8.recording.modules.values()))
-        out[sig.module] = calibrate_module(m.gyr_rad_s, m.acc_m_s2, m.mag, m.time_s,
-                                           module=sig.module, mag_valid=m.mag_valid,
-                                           source="synthetic figure-eight")
-    return out
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -39,7 +21,7 @@ def _demo(args: argparse.Namespace) -> int:
     t_warm = time.perf_counter() - t0
     walk = synthetic.walk(seed=args.seed, profile=args.profile)
     rec = walk.recording
-    calibrations = _calibrate_suit(args.seed, args.profile, rec)
+    calibrations = synthetic.suit_calibrations(args.seed, args.profile)
     t1 = time.perf_counter()
     result = analyse_recording(rec, FilterSettings(), calibrations=calibrations,
                                strides=walk.stride_ranges())

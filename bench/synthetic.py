@@ -36,7 +36,6 @@ from typing import Any
 
 import numpy as np
 
-from app.cli import _calibrate_suit
 from bench._common import make_settings, parse_assignments, settings_summary
 from bench.broad import error_angles
 from bench.peers import vqf_online
@@ -149,7 +148,7 @@ def evaluate_seed(seed: int, profile: str, settings: Any, turn: bool = False) ->
         synthetic.walk_with_turn_and_pause if turn else synthetic.walk)
     walk = protocol(seed=seed, profile=profile)
     rec, truth = walk.recording, walk.truth
-    cals = _calibrate_suit(seed, profile, rec)
+    cals = synthetic.suit_calibrations(seed, profile)
     an = analyse_recording(rec, settings, calibrations=cals, strides=walk.stride_ranges())
     rate = float(rec.config.sample_rate_hz or 1.0 / np.median(np.diff(walk.time_s)))
     q_vqf = {seg: vqf_module(sig, cals.get(sig.module), rate)
@@ -186,83 +185,73 @@ def _f(x: float, width: int = 5, sign: bool = False) -> str:
     return f"{x:+{width}.2f}" if sign else f"{x:{width}.2f}"
 
 
-def _mark(value: float, limit: float, check: bool) -> str:
-    if not check:
-        return ""
-    return "✓" if value <= limit else "✗"
-
-
 @dataclass
 class _Tally:
-    """Targets met on the seed mean and on every seed."""
+    """Targets met on the seed mean and on every seed (NaN counts as missed)."""
 
+    check: bool
     total: int = 0
     mean_ok: int = 0
     all_ok: int = 0
 
-    def add(self, mean_value: float, worst_value: float, limit: float) -> None:
+    def add(self, mean_value: float, worst_value: float, limit: float) -> str:
+        """Count one target; the ✓/✗ mark of the mean ('' when not checked)."""
+        if not self.check:
+            return ""
         self.total += 1
         self.mean_ok += int(mean_value <= limit)
         self.all_ok += int(worst_value <= limit)
+        return "✓" if mean_value <= limit else "✗"
 
 
-def _worst(results: Sequence[SeedResult], key: Callable[[SeedResult], float]
-           ) -> tuple[float, int]:
-    vals = [(key(r), r.seed) for r in results]
-    vals = [(v, s) for v, s in vals if not math.isnan(v)]
+def _worst(values: Sequence[tuple[float, int]]) -> tuple[float, int]:
+    """The largest (value, seed) pair, NaN values skipped."""
+    vals = [(v, seed) for v, seed in values if not math.isnan(v)]
     return max(vals) if vals else (math.nan, -1)
 
 
-def format_profile(profile: str, results: Sequence[SeedResult], protocol: str) -> str:
-    """The profile's table: segments, joints, DMP agreement, still check, targets."""
-    check = profile == TARGET_PROFILE
-    tally = _Tally()
-    seeds = ",".join(str(r.seed) for r in results)
-    lines = [f"=== profile '{profile}', {protocol}, seeds {seeds} — means over the seeds "
-             f"(deg); worst = worst seed's value (seed) ==="]
-    lines.append("" if check else
-                 f"(targets are the {TARGET_PROFILE} profile's: not checked here)")
-
-    # --- segments
+def _segment_lines(results: Sequence[SeedResult], tally: _Tally) -> list[str]:
     head = (f"{'segment':<12} {'ours geod':>9} {'incl':>5} {'head':>5} {'worst':>10}   "
             f"{'VQF geod':>8} {'incl':>5} {'head':>5}   target")
-    lines += ["orientation RMSE vs truth (module → ENU; geodesic, inclination, heading)",
-              head, "-" * len(head)]
+    lines = ["orientation RMSE vs truth (module → ENU; geodesic, inclination, heading)",
+             head, "-" * len(head)]
     for seg in SEGMENTS:
-        m = {f: {k: _mean([r.orientation[f][seg][k] for r in results if seg in
-                           r.orientation[f]]) for k in ("total", "inclination", "heading")}
-             for f in FILTERS}
-        w, ws = _worst(results, lambda r, s=seg: r.orientation["ours"][s]["total"])
+        m = {f: {k: _mean([r.orientation[f][seg][k] for r in results
+                           if seg in r.orientation[f]])
+                 for k in ("total", "inclination", "heading")} for f in FILTERS}
+        w, ws = _worst([(r.orientation["ours"][seg]["total"], r.seed) for r in results
+                        if seg in r.orientation["ours"]])
         lim = TARGET_ORIENTATION_DEG[seg]
-        if check:
-            tally.add(m["ours"]["total"], w, lim)
-        o, v = m["ours"], m["vqf"]
-        lines.append(f"{seg:<12} {_f(o['total'], 9)} {_f(o['inclination'])} "
-                     f"{_f(o['heading'])} {_f(w, 5)} (s{ws})   {_f(v['total'], 8)} "
-                     f"{_f(v['inclination'])} {_f(v['heading'])}   ≤{lim:.1f} "
-                     f"{_mark(m['ours']['total'], lim, check)}")
+        mark = tally.add(m["ours"]["total"], w, lim)
+        ours, vqf = m["ours"], m["vqf"]
+        lines.append(f"{seg:<12} {_f(ours['total'], 9)} {_f(ours['inclination'])} "
+                     f"{_f(ours['heading'])} {_f(w)} (s{ws})   {_f(vqf['total'], 8)} "
+                     f"{_f(vqf['inclination'])} {_f(vqf['heading'])}   ≤{lim:.1f} {mark}")
+    return lines
 
-    # --- joints
+
+def _joint_lines(results: Sequence[SeedResult], tally: _Tally) -> list[str]:
     head = (f"{'joint':<12} {'ours flex':>9} {'add':>5} {'rot':>5} {'worst':>10}   "
             f"{'VQF flex':>8} {'add':>5} {'rot':>5}   target")
-    lines += ["", "joint angle RMSE vs truth (JCS flexion, adduction, internal rotation; "
-              "worst = largest component)", head, "-" * len(head)]
-    for j in (j.name for j in JOINTS):
-        m3 = {f: np.array([_mean([float(r.joints[f][j][i]) for r in results
-                                  if j in r.joints[f]]) for i in range(3)]) for f in FILTERS}
-        w, ws = _worst(results, lambda r, jj=j: float(np.max(r.joints["ours"][jj]))
-                       if jj in r.joints["ours"] else math.nan)
-        worst_mean = float(np.max(m3["ours"]))
-        if check:
-            tally.add(worst_mean, w, TARGET_JOINT_DEG)
-        o, v = m3["ours"], m3["vqf"]
-        lines.append(f"{j:<12} {_f(o[0], 9)} {_f(o[1])} {_f(o[2])} {_f(w, 5)} (s{ws})   "
-                     f"{_f(v[0], 8)} {_f(v[1])} {_f(v[2])}   ≤{TARGET_JOINT_DEG:.1f} "
-                     f"{_mark(worst_mean, TARGET_JOINT_DEG, check)}")
+    lines = ["joint angle RMSE vs truth (JCS flexion, adduction, internal rotation; "
+             "worst = largest component)", head, "-" * len(head)]
+    for name in (j.name for j in JOINTS):
+        m = {f: [_mean([float(r.joints[f][name][i]) for r in results if name in r.joints[f]])
+                 for i in range(3)] for f in FILTERS}
+        w, ws = _worst([(float(np.max(r.joints["ours"][name])), r.seed) for r in results
+                        if name in r.joints["ours"]])
+        largest = float(np.max(m["ours"]))  # NaN propagates: a missing joint fails
+        mark = tally.add(largest, w, TARGET_JOINT_DEG)
+        ours, vqf = m["ours"], m["vqf"]
+        lines.append(f"{name:<12} {_f(ours[0], 9)} {_f(ours[1])} {_f(ours[2])} {_f(w)} "
+                     f"(s{ws})   {_f(vqf[0], 8)} {_f(vqf[1])} {_f(vqf[2])}   "
+                     f"≤{TARGET_JOINT_DEG:.1f} {mark}")
+    return lines
 
-    # --- DMP agreement
-    lines += ["", "ours vs the DMP per Eq. 10 axis, segment panels (paper Figs. 5-6): "
-              "RMSE bias [95 % LoA] n_eff, means over the seeds"]
+
+def _agreement_lines(results: Sequence[SeedResult]) -> list[str]:
+    lines = ["ours vs the DMP per Eq. 10 axis, segment panels (paper Figs. 5-6): "
+             "RMSE bias [95 % LoA] n_eff, means over the seeds"]
     for seg in SEGMENTS:
         have = [r for r in results if seg in r.agreement]
         if not have:
@@ -276,34 +265,48 @@ def format_profile(profile: str, results: Sequence[SeedResult], protocol: str) -
                          f"[{_f(s['loa_low'], 5, True)},{_f(s['loa_high'], 5, True)}] "
                          f"{s['n_eff']:3.0f}")
         lines.append(f"{seg:<12} " + " | ".join(cells))
+    return lines
 
-    # --- final still vs initial still
+
+def _still_lines(results: Sequence[SeedResult], tally: _Tally) -> list[str]:
     head = (f"{'segment':<12} {'truth':>6} {'ours':>6} {'Δ ours':>7} {'worst |Δ|':>11}   "
             f"{'VQF':>6} {'Δ VQF':>6}   target")
-    lines += ["", "final still period vs the initial one: angle between the mean segment "
-              f"orientations (±{STILL_MARGIN_S:g} s off the motion); Δ = estimate − truth",
-              head, "-" * len(head)]
+    lines = ["final still period vs the initial one: angle between the mean segment "
+             f"orientations (±{STILL_MARGIN_S:g} s off the motion); Δ = estimate − truth",
+             head, "-" * len(head)]
     for seg in SEGMENTS:
-        truth_a = _mean([r.still_change["truth"][seg] for r in results])
-        d = {f: [r.still_change[f][seg] - r.still_change["truth"][seg] for r in results
-                 if seg in r.still_change[f]] for f in FILTERS}
-        ours_a = _mean([r.still_change["ours"].get(seg, math.nan) for r in results])
-        vqf_a = _mean([r.still_change["vqf"].get(seg, math.nan) for r in results])
-        w, ws = _worst(results, lambda r, s=seg: abs(r.still_change["ours"][s]
-                                                     - r.still_change["truth"][s])
-                       if s in r.still_change["ours"] else math.nan)
-        dm = _mean(d["ours"])
-        if check:
-            tally.add(abs(dm), w, TARGET_STILL_DEG)
-        lines.append(f"{seg:<12} {_f(truth_a, 6)} {_f(ours_a, 6)} {_f(dm, 7, True)} "
-                     f"{_f(w, 5)} (s{ws})   {_f(vqf_a, 6)} {_f(_mean(d['vqf']), 6, True)}   "
-                     f"≤{TARGET_STILL_DEG:.1f} {_mark(abs(dm), TARGET_STILL_DEG, check)}")
+        truth = _mean([r.still_change["truth"][seg] for r in results])
+        angle = {f: _mean([r.still_change[f].get(seg, math.nan) for r in results])
+                 for f in FILTERS}
+        delta = {f: [(r.still_change[f][seg] - r.still_change["truth"][seg], r.seed)
+                     for r in results if seg in r.still_change[f]] for f in FILTERS}
+        mean_delta = {f: _mean([d for d, _ in delta[f]]) for f in FILTERS}
+        w, ws = _worst([(abs(d), seed) for d, seed in delta["ours"]])
+        mark = tally.add(abs(mean_delta["ours"]), w, TARGET_STILL_DEG)
+        lines.append(f"{seg:<12} {_f(truth, 6)} {_f(angle['ours'], 6)} "
+                     f"{_f(mean_delta['ours'], 7, True)} {_f(w)} (s{ws})   "
+                     f"{_f(angle['vqf'], 6)} {_f(mean_delta['vqf'], 6, True)}   "
+                     f"≤{TARGET_STILL_DEG:.1f} {mark}")
+    if any(r.still_change["truth"][seg] > 5.0 for r in results for seg in SEGMENTS):
+        lines.append("note: the body turns between the still periods; a difference of angles "
+                     "hides errors orthogonal to that turn")
+    return lines
 
-    worst_seed = _worst(results, lambda r: max(v["total"] for v in
-                                               r.orientation["ours"].values()))[1]
-    lines.append("")
+
+def format_profile(profile: str, results: Sequence[SeedResult], protocol: str) -> str:
+    """The profile's table: segments, joints, DMP agreement, still check, targets."""
+    tally = _Tally(check=profile == TARGET_PROFILE)
+    seeds = ",".join(str(r.seed) for r in results)
+    lines = [f"=== profile '{profile}', {protocol}, seeds {seeds} — means over the seeds "
+             f"(deg); worst = worst seed's value (seed) ==="]
+    if not tally.check:
+        lines.append(f"(targets are the {TARGET_PROFILE} profile's: shown, not checked)")
+    lines += ["", *_segment_lines(results, tally), "", *_joint_lines(results, tally),
+              "", *_agreement_lines(results), "", *_still_lines(results, tally), ""]
+    worst_seed = _worst([(max(v["total"] for v in r.orientation["ours"].values()), r.seed)
+                         for r in results])[1]
     lines.append(f"worst seed overall (largest segment orientation RMSE, ours): {worst_seed}")
-    if check:
+    if tally.check:
         verdict = "all met" if tally.mean_ok == tally.total else "NOT all met"
         lines.append(f"targets ({TARGET_PROFILE}: orientation ≤ 0.7° pelvis / ≤ 1.0° others, "
                      f"joints ≤ {TARGET_JOINT_DEG}°, final still within {TARGET_STILL_DEG}°): "

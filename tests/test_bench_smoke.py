@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # bench/ is not an installed package
     sys.path.insert(0, str(ROOT))
 
-from bench import accuracy, broad, peers, throughput, tune, xsens_agreement  # noqa: E402
+from bench import accuracy, broad, peers, synthetic, throughput, tune, xsens_agreement  # noqa: E402
 from bench._common import filter_available, vary_settings  # noqa: E402
 from fusion.rotations import (  # noqa: E402
     quat_about_z,
@@ -192,6 +192,15 @@ def test_throughput_signals_are_consistent() -> None:
         q = quat_multiply(q, quat_from_rotvec(m.gyr[k] / throughput.RATE_HZ))
     e = broad.error_angles(q[None], m.quat[1200][None])["total"][0]
     assert np.degrees(e) < 2.0
+
+
+def test_synthetic_main_one_seed(capsys: pytest.CaptureFixture[str]) -> None:
+    assert synthetic.main(["--seeds", "0", "--profiles", "clean"]) == 0
+    out = capsys.readouterr().out
+    assert "profile 'clean'" in out and "VQF geod" in out and "ours flex" in out
+    assert all(seg in out for seg in ("pelvis", "left_foot", "right_ankle"))
+    assert "targets (clean" in out and "met on the seed mean" in out
+    assert synthetic.main(["--profiles", "nope"]) == 2
 
 
 @needs_xsens

@@ -14,7 +14,6 @@ from fusion import (
     FilterSettings,
     FusionParams,
     analyse_recording,
-    calibrate_module,
     estimate_module,
     estimate_orientation,
     synthetic,
@@ -35,13 +34,7 @@ def session(seed: int = 0, profile: str = "clean") -> synthetic.SyntheticWalk:
 
 @cache
 def calibrations(seed: int = 0, profile: str = "clean") -> dict[str, CalibrationRecord]:
-    out = {}
-    for sig in session(seed, profile).recording.modules.values():
-        f8 = synthetic.figure_eight(seed=seed, module=sig.module, profile=profile)
-        m = next(iter(f8.recording.modules.values()))
-        out[sig.module] = calibrate_module(m.gyr_rad_s, m.acc_m_s2, m.mag, m.time_s,
-                                           module=sig.module, mag_valid=m.mag_valid)
-    return out
+    return synthetic.suit_calibrations(seed, profile)
 
 
 def rmse_deg(q: np.ndarray, truth: np.ndarray) -> float:

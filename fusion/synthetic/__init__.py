@@ -18,6 +18,7 @@ from fusion.synthetic.mounting import Mount, mount_for, nominal_mount
 from fusion.synthetic.protocols import (
     earth_field_enu,
     figure_eight,
+    suit_calibrations,
     walk,
     walk_with_turn_and_pause,
 )
@@ -45,6 +46,7 @@ __all__ = [
     "mount_for",
     "nominal_mount",
     "pelvis_curves",
+    "suit_calibrations",
     "walk",
     "walk_with_turn_and_pause",
 ]

@@ -14,7 +14,7 @@ depend on the rate. Seeding: see :mod:`fusion.synthetic.seeding`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final, Literal
+from typing import TYPE_CHECKING, Final, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +36,9 @@ from fusion.synthetic.reference import dmp_reference
 from fusion.synthetic.results import GaitEvents, SyntheticFigureEight, SyntheticWalk, Truth
 from fusion.synthetic.sampling import PoseFn, orientation_increments, sample_motion
 from fusion.synthetic.seeding import Stream, rng_for
+
+if TYPE_CHECKING:
+    from fusion.calibration import CalibrationRecord
 from fusion.synthetic.sensors import (
     ACCEL_RANGE_G,
     GYRO_RANGE_DPS,
@@ -49,7 +52,8 @@ from fusion.synthetic.sensors import (
     measure_mag,
 )
 
-__all__ = ["earth_field_enu", "figure_eight", "walk", "walk_with_turn_and_pause"]
+__all__ = ["earth_field_enu", "figure_eight", "suit_calibrations", "walk",
+           "walk_with_turn_and_pause"]
 
 GyroOutput = Literal["rate", "increment"]
 
@@ -344,3 +348,25 @@ def figure_eight(seed: int = 0, module: str = "M1", profile: str | SensorProfile
     rec = Recording(modules=ch.signals, config=_config(prof, rate_hz),
                     source=f"synthetic:figure_eight:{prof.name}", metadata=meta)
     return SyntheticFigureEight(recording=rec, truth=truth, events=events, raw_counts=ch.counts)
+
+
+def suit_calibrations(seed: int = 0, profile: str | SensorProfile = "clean",
+                      modules: tuple[str, ...] = tuple(MODULE_SEGMENTS)
+                      ) -> dict[str, CalibrationRecord]:
+    """What a clinician does before the walk: a figure-eight with each module, calibrated.
+
+    Same seed → the same modules (hard/soft iron, gyro offset) as ``walk(seed)``.
+    """
+    from fusion.calibration import calibrate_module
+
+    out: dict[str, CalibrationRecord] = {}
+    for module in modules:
+        f8 = figure_eight(seed=seed, module=module, profile=profile)
+        m = next(iter(f8.recording.modules.values()))
+        gyr, acc = m.gyro_rates(), m.specific_force()
+        if gyr is None or acc is None or m.mag is None:
+            raise ValueError("the figure-eight profile must measure gyro, accel and mag")
+        out[module] = calibrate_module(gyr, acc, m.mag, m.time_s, module=module,
+                                       gyr_valid=m.gyr_valid, acc_valid=m.acc_valid,
+                                       mag_valid=m.mag_valid, source="synthetic figure-eight")
+    return out
