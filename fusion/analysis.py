@@ -22,6 +22,7 @@ from fusion.agreement import (
     compare_angles,
     compare_orientations,
 )
+from fusion.calibration import check_field
 from fusion.chain import (
     ChainAlignment,
     align_chain,
@@ -108,6 +109,15 @@ def _quality(sig: ModuleSignals, est: ModuleEstimate) -> QualityFlags:
     )
 
 
+def _field_warnings(sig: ModuleSignals, calibration: CalibrationRecord | None,
+                    still: tuple[int, int] | None) -> list[str]:
+    """A calibration made elsewhere or long ago: does today's field still match it?"""
+    if calibration is None or sig.mag is None:
+        return []
+    return check_field(calibration, sig.mag, sig.specific_force(), still,
+                       mag_valid=sig.mag_valid, acc_valid=sig.acc_valid)
+
+
 def _common_still(estimates: Mapping[str, ModuleEstimate]) -> tuple[int, int] | None:
     stills = [e.still for e in estimates.values()]
     if not stills or any(s is None for s in stills):
@@ -147,6 +157,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             continue
         params = FusionParams(settings=settings, calibration=calibrations.get(sig.module))
         estimates[seg] = estimate_module(sig, params)
+        notes.extend(_field_warnings(sig, params.calibration, estimates[seg].still))
     if not estimates:
         raise ValueError("no module has gyroscope and accelerometer data: nothing to fuse")
 

@@ -200,3 +200,16 @@ def test_paper_hardware_profile_runs_and_flags_its_limits() -> None:
     assert q["pelvis"].mag_stale_or_invalid_share == pytest.approx(1 - 75 / 200, abs=0.02)
     assert all(np.all(np.isfinite(v)) for v in result.sensor_quat.values())
     assert rmse_deg(result.sensor_quat["pelvis"], walk.truth.sensor_quat["pelvis"]) < 2.0
+
+
+def test_a_calibration_that_no_longer_fits_the_field_is_reported() -> None:
+    walk = session()
+    good = analyse_recording(walk.recording, calibrations=calibrations())
+    assert not [n for n in good.notes if "field" in n]
+    rec = walk.recording
+    pelvis = rec.modules["pelvis"]
+    assert pelvis.mag is not None
+    stronger = replace(pelvis, mag=pelvis.mag * 1.3)  # a steel bed frame next to the patient
+    moved = replace(rec, modules={**rec.modules, "pelvis": stronger})
+    bad = analyse_recording(moved, calibrations=calibrations())
+    assert any("M1" in n and "field norm" in n for n in bad.notes)
