@@ -19,11 +19,12 @@ from fusion.agreement import (
     compare_orientations,
 )
 from fusion.analysis import Analysis, QualityFlags, analyse_recording
-from fusion.calibration import CalibrationRecord, calibrate_module, detect_still
+from fusion.calibration import CalibrationRecord, calibrate_module
 from fusion.chain import align_chain, joint_angles, segment_orientations, trajectory_points
 from fusion.estimate import ModuleEstimate, estimate_module, estimate_orientation
 from fusion.filter import DoubleStageFilter, FilterDiagnostics, FilterState, FusionParams, warm_up
 from fusion.recording import ModuleSignals, Recording, SensorConfig
+from fusion.rest import detect_still
 from fusion.settings import FilterSettings
 
 __all__ = [

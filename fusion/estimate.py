@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from fusion.calibration import initial_still_period
 from fusion.filter import DoubleStageFilter, FilterDiagnostics, FusionParams
 from fusion.recording import ModuleSignals
+from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
 from fusion.settings import FilterSettings
 

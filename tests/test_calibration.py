@@ -15,12 +15,10 @@ from fusion.calibration import (
     CalibrationWarning,
     calibrate_module,
     check_field,
-    detect_still,
     fit_ellipsoid,
-    gyro_offset,
-    initial_still_period,
 )
 from fusion.conventions import GRAVITY_M_S2
+from fusion.rest import detect_still, gyro_offset, initial_still_period
 from fusion.rotations import (
     quat_conjugate,
     quat_from_rotvec,
