@@ -1,0 +1,149 @@
+"""Streaming fusion on decoded frames: what the clinician sees while the patient walks.
+
+Per module one :class:`fusion.DoubleStageFilter` runs on the LIVE increments (exact
+integration). The first ``settle_s`` of frames are held back: if the suit is still there (the
+protocol's upright start), they give Eq. 1's gyro offset, each module's starting orientation
+and the chain's sensor-to-segment alignment, exactly as the batch analysis takes them from its
+initial still period; then the held frames and every later one are filtered as they come.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fusion import (
+    CalibrationRecord,
+    DoubleStageFilter,
+    FilterSettings,
+    align_chain,
+    joint_angles,
+    segment_orientations,
+)
+from fusion.chain import ChainAlignment
+from fusion.recording import ModuleSignals
+from fusion.rest import initial_still_period
+from fusion.rotations import FloatArray, quat_from_acc_mag
+from hardware.decoded import frames_to_recording
+from hardware.frames import ConfigFrame, DataFrame, DeviceConfig, Frame
+
+__all__ = ["LiveFusion", "LiveState"]
+
+
+@dataclass(frozen=True)
+class LiveState:
+    """The newest estimate: what a display or WebSocket pushes."""
+
+    time_s: float
+    sensor_quat: dict[str, FloatArray]
+    segment_quat: dict[str, FloatArray]
+    joint_angles_deg: dict[str, FloatArray]
+    settled: bool
+
+
+class LiveFusion:
+    """Decoded frames in, orientations and joint angles out, one frame at a time or in chunks.
+
+    Args:
+        calibrations: per module id ("M1" …) magnetometer/gyro calibration records.
+        settings: stage-1 settings; ``gyro_samples`` is forced to ``"interval_mean"``
+            (LIVE frames carry increments).
+        settle_s: how much of the stream's start is used for the offset and alignment.
+    """
+
+    def __init__(self, calibrations: Mapping[str, CalibrationRecord] | None = None,
+                 settings: FilterSettings | None = None, *, settle_s: float = 1.0) -> None:
+        self.settings = replace(settings or FilterSettings(), gyro_samples="interval_mean")
+        self.calibrations = dict(calibrations or {})
+        self.settle_s = settle_s
+        self.config: DeviceConfig | None = None
+        self._held: list[DataFrame] = []
+        self._filters: dict[str, DoubleStageFilter] = {}
+        self._last_time: dict[str, float] = {}
+        self._alignment: ChainAlignment | None = None
+        self._state = LiveState(float("nan"), {}, {}, {}, False)
+
+    @property
+    def state(self) -> LiveState:
+        return self._state
+
+    @property
+    def alignment(self) -> ChainAlignment | None:
+        return self._alignment
+
+    def push(self, frames: Sequence[Frame]) -> LiveState:
+        """Filter these frames (configuration frames update the units); return the newest."""
+        data: list[DataFrame] = []
+        for f in frames:
+            if isinstance(f, ConfigFrame):
+                self.config = f.config
+            elif self.config is not None:  # data before the first config has no units
+                data.append(f)
+        if not data:
+            return self._state
+        if not self._filters:
+            self._held.extend(data)
+            t = [f.time_unwrapped_us or f.timestamp_us for f in self._held]
+            if (t[-1] - t[0]) * 1e-6 < self.settle_s:
+                return self._state
+            data, self._held = self._held, []
+            self._settle(data)
+        return self._run(data)
+
+    # -- internals ---------------------------------------------------------------------------
+    def _signals(self, frames: Sequence[DataFrame]) -> dict[str, ModuleSignals]:
+        assert self.config is not None
+        return dict(frames_to_recording(frames, self.config).modules)
+
+    def _settle(self, frames: Sequence[DataFrame]) -> None:
+        """Offsets and starting orientations from the held frames if the suit was still."""
+        q0: dict[str, FloatArray] = {}
+        for seg, sig in self._signals(frames).items():
+            gyr, acc = sig.gyro_rates(), sig.specific_force()
+            assert gyr is not None and acc is not None
+            cal = self.calibrations.get(sig.module)
+            still = initial_still_period(gyr, acc, sig.time_s, gyr_valid=sig.gyr_valid,
+                                         acc_valid=sig.acc_valid,
+                                         min_duration_s=0.8 * self.settle_s)
+            offset = None if cal is None else cal.gyro_offset_rad_s
+            init = None
+            if still is not None:
+                s0, s1 = still
+                offset = np.nanmean(gyr[s0:s1], axis=0)
+                mag = sig.mag if cal is None or sig.mag is None else cal.apply_mag(sig.mag)
+                ok_mag = None if mag is None else mag[s0:s1][sig.mag_valid[s0:s1]]  # type: ignore[index]
+                if ok_mag is None or len(ok_mag):
+                    init = quat_from_acc_mag(np.nanmean(acc[s0:s1], axis=0),
+                                             None if ok_mag is None else ok_mag.mean(axis=0))
+                    q0[seg] = init
+            self._filters[seg] = DoubleStageFilter(
+                self.settings, cal, gyro_offset_rad_s=offset, initial_orientation=init,
+                use_magnetometer=sig.mag is not None)
+        if "pelvis" in q0 and len(q0) == len(self._filters):
+            self._alignment = align_chain({s: q[None, :] for s, q in q0.items()}, (0, 1))
+
+    def _run(self, frames: Sequence[DataFrame]) -> LiveState:
+        assert self.config is not None
+        frame_s = self.config.stream_divider / self.config.sample_rate_hz
+        sensor: dict[str, FloatArray] = {}
+        t_last = float("nan")
+        for seg, sig in self._signals(frames).items():
+            filt = self._filters.get(seg)
+            if filt is None or sig.gyr_increment_rad is None or sig.vel_increment_m_s is None:
+                continue
+            # each increment covers one frame interval; the time since the previous frame
+            # (longer across a lost frame) is what the kernel integrates and bridges
+            prev = self._last_time.get(seg, sig.time_s[0] - frame_s)
+            dt = np.diff(np.concatenate([[prev], sig.time_s]))
+            self._last_time[seg] = float(sig.time_s[-1])
+            q = filt.update(sig.gyr_increment_rad / frame_s, sig.vel_increment_m_s / frame_s,
+                            sig.mag, dt, gyr_valid=sig.gyr_valid, acc_valid=sig.acc_valid,
+                            mag_valid=sig.mag_valid)
+            sensor[seg] = q[-1]
+            t_last = float(sig.time_s[-1])
+        segs = segment_orientations(sensor, self._alignment) if self._alignment else {}
+        angles = joint_angles(segs) if segs else {}
+        self._state = LiveState(t_last, sensor, segs, angles, True)
+        return self._state

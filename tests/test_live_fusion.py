@@ -1,0 +1,178 @@
+"""The live path end to end without a port: device model → wire bytes → decoder → fusion.
+
+The stated tolerance (PROTOCOL.md §1): fusion of the 40 Hz LIVE stream (strapdown increments)
+agrees with the 200 Hz full-rate analysis within 0.5° RMS per segment and per joint angle.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from itertools import islice
+
+import numpy as np
+import pytest
+
+from fusion import analyse_recording, synthetic
+from fusion.rotations import geodesic_angle, quat_conjugate, quat_multiply, quat_to_rotvec
+from hardware.calibration_capture import CalibrationCapture
+from hardware.decoded import frames_to_recording
+from hardware.device import default_config, device_frames, device_stream
+from hardware.frames import ConfigFrame, DataFrame, FrameType
+from hardware.live import LiveFusion
+from hardware.protocol import FrameDecoder, encode_frame
+from hardware.strapdown import strapdown_increments
+
+LIVE_TOLERANCE_DEG = 0.5
+
+
+@cache
+def walk() -> synthetic.SyntheticWalk:
+    return synthetic.walk(seed=0, profile="clean")
+
+
+@cache
+def cals() -> dict:
+    return synthetic.suit_calibrations(0, "clean")
+
+
+@cache
+def full_rate():  # type: ignore[no-untyped-def]
+    return analyse_recording(walk().recording, calibrations=cals())
+
+
+def through_the_wire(frames: list) -> list:  # type: ignore[type-arg]
+    return FrameDecoder().feed(b"".join(encode_frame(f) for f in frames))
+
+
+def sample_index(times: np.ndarray) -> np.ndarray:
+    return np.searchsorted(np.round(walk().time_s, 6), np.round(times, 6))
+
+
+def test_strapdown_increments_are_the_true_rotation_between_frames() -> None:
+    ideal = synthetic.walk(seed=1, profile="ideal")
+    sig = ideal.recording.modules["right_foot"]
+    truth = ideal.truth.sensor_quat["right_foot"]
+    assert sig.gyr_rad_s is not None and sig.acc_m_s2 is not None
+    d_theta, _ = strapdown_increments(sig.gyr_rad_s, sig.acc_m_s2, 0.005, 5)
+    ends = truth[4::5][: len(d_theta)]
+    true_rv = quat_to_rotvec(quat_multiply(quat_conjugate(ends[:-1]), ends[1:]))
+    err = np.degrees(np.linalg.norm(d_theta[1:] - true_rv, axis=1))
+    assert err.max() < 0.02  # trapezoid + exact composition at 200 Hz
+
+
+def test_device_stream_sends_config_every_second_and_wraps_its_counters() -> None:
+    cfg = default_config("at")
+    frames = list(islice(device_stream(walk().recording, cfg), 70_000))
+    configs = [f for f in frames if isinstance(f, ConfigFrame)]
+    assert isinstance(frames[0], ConfigFrame) and frames[0].config == cfg
+    t_cfg = np.array([c.timestamp_us for c in configs[:20]], dtype=float)
+    np.testing.assert_allclose(np.diff(t_cfg), 1e6, atol=cfg.stream_divider * 5000)
+    seqs = np.array([f.seq for f in frames])
+    assert seqs.max() == 0xFFFF and np.all((np.diff(seqs) % 0x10000) == 1)  # wrapped once
+    decoded = through_the_wire(frames[65_000:65_600])
+    assert [f.seq for f in decoded] == [f.seq for f in frames[65_000:65_600]]
+
+
+def test_live_rate_budget_is_respected() -> None:
+    for mode, rate in (("at", 40.0), ("api2", 200 / 6)):
+        cfg = default_config(mode)
+        assert cfg.frame_rate_hz == pytest.approx(rate)
+        data = [f for f in islice(device_stream(walk().recording, cfg), 200)]
+        size = np.mean([len(encode_frame(f)) for f in data if isinstance(f, DataFrame)])
+        assert size == 203  # seven modules
+        assert size * rate < 0.72 * 11_520  # within the 70 % budget (AT; API adds headers)
+
+
+def test_batch_analysis_at_the_live_rate_matches_the_full_rate_one() -> None:
+    frames = through_the_wire(list(device_stream(walk().recording, default_config("at"),
+                                                 loop=False)))
+    rec = frames_to_recording(frames)
+    live = analyse_recording(rec, calibrations=cals())
+    idx = sample_index(rec.modules["pelvis"].time_s)
+    for seg, q in live.sensor_quat.items():
+        d = np.degrees(geodesic_angle(q, full_rate().sensor_quat[seg][idx]))
+        assert np.sqrt(np.mean(d**2)) < LIVE_TOLERANCE_DEG, seg
+    for joint, ang in live.joint_angles_deg.items():
+        rms = np.sqrt(np.mean((ang - full_rate().joint_angles_deg[joint][idx]) ** 2, axis=0))
+        assert np.all(rms < LIVE_TOLERANCE_DEG), joint
+
+
+@pytest.mark.parametrize("drop", [False, True])
+def test_streaming_fusion_on_decoded_frames_matches_the_full_rate_result(drop: bool) -> None:
+    frames = through_the_wire(list(device_stream(walk().recording, default_config("at"),
+                                                 loop=False)))
+    if drop:  # three lost frames mid-walk, and one more later
+        frames = frames[:200] + frames[203:300] + frames[301:]
+    fusion = LiveFusion(cals())
+    times, quats, angles = [], {}, {}
+    for f in frames:
+        state = fusion.push([f])
+        if state.settled and isinstance(f, DataFrame):
+            times.append(state.time_s)
+            for seg, q in state.sensor_quat.items():
+                quats.setdefault(seg, []).append(q)
+            for j, a in state.joint_angles_deg.items():
+                angles.setdefault(j, []).append(a)
+    assert fusion.alignment is not None  # settled on the upright start
+    idx = sample_index(np.array(times))
+    rms = {}
+    for seg, qs in quats.items():
+        d = np.degrees(geodesic_angle(np.array(qs), full_rate().sensor_quat[seg][idx]))
+        rms[seg] = float(np.sqrt(np.mean(d**2)))
+    if drop:
+        # A lost frame's rotation is bridged from its neighbours' rates. That is exact for the
+        # slow pelvis and thighs, but 75 ms of a foot's swing at ~300 °/s is not linear: the
+        # feet and shanks keep degrees of error that the slow accelerometer correction
+        # removes only over tens of seconds (measured: foot 3.4°, shank 1.7° RMS).
+        for seg in ("pelvis", "left_thigh", "right_thigh"):
+            assert rms[seg] < LIVE_TOLERANCE_DEG, seg
+        assert max(rms.values()) < 4.0
+        return
+    assert max(rms.values()) < LIVE_TOLERANCE_DEG
+    assert len(angles) == 6
+    for joint, a in angles.items():
+        rms = np.sqrt(np.mean((np.array(a) - full_rate().joint_angles_deg[joint][idx]) ** 2,
+                              axis=0))
+        assert np.all(rms < LIVE_TOLERANCE_DEG), joint
+
+
+def test_full_rate_recording_round_trips_through_raw_frames() -> None:
+    cfg = default_config("at", stream_type=FrameType.RAW)
+    frames = through_the_wire(list(device_stream(walk().recording, cfg, loop=False)))
+    rec = frames_to_recording(frames)
+    src = walk().recording.modules["left_shank"]
+    got = rec.modules["left_shank"]
+    assert got.n_samples == src.n_samples
+    assert src.gyr_rad_s is not None and got.gyr_rad_s is not None
+    lsb = np.radians(2000 / 32768)
+    assert np.abs(got.gyr_rad_s - src.gyr_rad_s).max() <= 0.5 * lsb + 1e-12
+    result = analyse_recording(rec, calibrations=cals())
+    d = np.degrees(geodesic_angle(result.sensor_quat["left_shank"],
+                                  full_rate().sensor_quat["left_shank"]))
+    assert np.sqrt(np.mean(d**2)) < 0.1
+
+
+def test_paper_ranges_saturate_and_are_flagged() -> None:
+    cfg = default_config("at", gyro_range_dps=250, accel_range_g=2)
+    frames = device_frames(walk().recording, cfg)
+    rec = frames_to_recording([ConfigFrame(0, 0, cfg), *frames])
+    shank = rec.modules["right_shank"]
+    assert shank.gyr_valid is not None and 0.05 < 1 - shank.gyr_valid.mean() < 0.6
+    assert rec.modules["pelvis"].gyr_valid is not None and rec.modules["pelvis"].gyr_valid.all()
+
+
+def test_calibration_capture_of_a_figure_eight() -> None:
+    f8 = synthetic.figure_eight(seed=0, module="M3", profile="clean")
+    frames = through_the_wire(list(device_stream(f8.recording, default_config("at"),
+                                                 loop=False)))
+    capture = CalibrationCapture("M3")
+    progress = [capture.push(frames[i:i + 100]) for i in range(0, len(frames), 100)]
+    assert not progress[0].enough and progress[-1].enough
+    record = capture.finish()
+    truth = f8.truth
+    seg = next(iter(truth.hard_iron_ut))
+    np.testing.assert_allclose(record.hard_iron, truth.hard_iron_ut[seg], atol=0.3)
+    assert record.dip_deg == pytest.approx(55.0, abs=0.5)
+    assert record.gyro_offset_rad_s is not None
+    np.testing.assert_allclose(record.gyro_offset_rad_s, truth.gyro_bias_rad_s[seg],
+                               atol=np.radians(0.05))
