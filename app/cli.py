@@ -63,11 +63,29 @@ def _demo(args: argparse.Namespace) -> int:
             print(f"{joint:<12} {rm[0]:6.2f} {rm[1]:6.2f} {rm[2]:6.2f}")
     for note in result.notes:
         print(f"note: {note}")
-    q = result.quality["pelvis"]
-    print(f"\nquality (pelvis): dropped frames {q.dropped_frames}, still period found "
-          f"{q.still_period_found}, stale magnetometer share "
-          f"{(q.mag_stale_or_invalid_share or 0) * 100:.0f} %")
+    flags = result.quality["pelvis"]
+    print(f"\nquality (pelvis): dropped frames {flags.dropped_frames}, still period found "
+          f"{flags.still_period_found}, stale magnetometer share "
+          f"{(flags.mag_stale_or_invalid_share or 0) * 100:.0f} %")
     return 0
+
+
+def _emulate(args: argparse.Namespace) -> int:
+    """Run the device emulator on a pty in the foreground (``hardware.emulator``)."""
+    from hardware.emulator import Emulator, Faults, run_foreground
+
+    try:
+        faults = Faults(garbage=args.garbage, drop=args.drop, bitflip=args.bitflip,
+                        stall_every_s=args.stall_every, stall_s=args.stall_s,
+                        disconnect_every_s=args.disconnect_every,
+                        disconnect_s=args.disconnect_s)
+        emulator = Emulator(mode=args.mode, seed=args.seed, profile=args.profile,
+                            link=args.link, faults=faults, duration_s=args.duration,
+                            record_limit=1000)
+        return run_foreground(emulator, sys.stdout)
+    except (ValueError, OSError) as e:
+        print(f"gaitdash emulate: {e}", file=sys.stderr)
+        return 2
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,6 +95,32 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--profile", default="clean", choices=["ideal", "clean", "paper_hardware"])
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)
+    from hardware.ports import EMULATOR_LINK_DEFAULT
+
+    emu = sub.add_parser("emulate", help="emulate the suit on a pseudo-terminal (prints its path "
+                         "first); stop with Ctrl-C / SIGTERM")
+    emu.add_argument("--mode", default="at", choices=["at", "api1", "api2"],
+                     help="XBee mode of the PC-side radio (default at)")
+    emu.add_argument("--seed", type=int, default=0, help="synthetic walk and fault seed")
+    emu.add_argument("--profile", default="clean", choices=["ideal", "clean", "paper_hardware"])
+    emu.add_argument("--link", default=EMULATOR_LINK_DEFAULT,
+                     help=f"stable symlink to the pty (default {EMULATOR_LINK_DEFAULT})")
+    emu.add_argument("--duration", type=float, default=None, metavar="S",
+                     help="stop after S seconds (default: run until interrupted)")
+    emu.add_argument("--garbage", type=float, default=0.0, metavar="RATE",
+                     help="random bytes inserted per byte sent")
+    emu.add_argument("--drop", type=float, default=0.0, metavar="RATE",
+                     help="probability that a byte is lost")
+    emu.add_argument("--bitflip", type=float, default=0.0, metavar="RATE",
+                     help="probability that a byte has one bit flipped")
+    emu.add_argument("--stall-every", type=float, default=None, metavar="S",
+                     help="go silent every S seconds (frames meanwhile are lost)")
+    emu.add_argument("--stall-s", type=float, default=0.5, metavar="S", help="stall length")
+    emu.add_argument("--disconnect-every", type=float, default=None, metavar="S",
+                     help="close the pty pair every S seconds and reopen behind the same link")
+    emu.add_argument("--disconnect-s", type=float, default=1.0, metavar="S",
+                     help="how long the device stays unplugged")
+    emu.set_defaults(func=_emulate)
     return p
 
 

@@ -211,3 +211,28 @@ def test_xsens_agreement_main(capsys: pytest.CaptureFixture[str]) -> None:
     rows = xsens_agreement.agreement_rows(xsens_agreement.trial_files()[:1], None)
     vqf = next(r for r in rows if r["filter"] == "VQF 9D")
     assert vqf["geodesic_rmse"] < 5.0  # the legacy export's NWU frame was converted
+
+
+def test_decoder_main_short(capsys: pytest.CaptureFixture[str]) -> None:
+    from bench import decoder
+
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    # the pty latency section (real time, seconds per mode) is not part of this smoke run
+    assert decoder.main(["--frames", "60", "--repeat", "1", "--latency-frames", "0"]) == 0
+    if affinity is not None:
+        assert os.sched_getaffinity(0) == affinity  # the pin is undone
+    out = capsys.readouterr().out
+    assert "7-module AT   clean" in out and "1-module API2 1% garbage" in out and "kept" in out
+    assert "link max" in out and "56.7" in out and "281.0" in out
+    rows = [line for line in out.splitlines() if line[1:9] == "-module "]
+    lost = [int(line[34:].split()[1]) for line in rows]  # after the 34-character label
+    assert len(lost) == 9 and not any(lost)  # every frame decoded in every scenario
+    assert decoder.link_max_frame_rate(203, "api2") == pytest.approx(11520 / 233.6, rel=1e-3)
+
+
+def test_live_main(capsys: pytest.CaptureFixture[str]) -> None:
+    from bench import live
+
+    assert live.main(["--repeat", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "LiveFusion, one frame per push" in out and "real time" in out
