@@ -88,6 +88,32 @@ def _emulate(args: argparse.Namespace) -> int:
         return 2
 
 
+def _serve(args: argparse.Namespace) -> int:
+    """The dashboard server: one process, one uvicorn worker (live state lives in memory)."""
+    if args.workers != 1:
+        print("gaitdash serve: refusing --workers > 1: the live link, viewers and WebSocket "
+              "subscribers live in one process's memory", file=sys.stderr)
+        return 2
+    import uvicorn
+
+    from app.main import create_app
+    from app.settings import Settings
+
+    try:
+        settings = Settings.from_env(data_dir=args.data_dir, database_url=args.database_url,
+                                     host=args.host, port=args.port,
+                                     serial_port=args.serial_port, xbee_mode=args.xbee_mode,
+                                     seed_demo=False if args.no_demo else None)
+    except ValueError as e:
+        print(f"gaitdash serve: {e}", file=sys.stderr)
+        return 2
+    print(f"gaitdash serving on http://{settings.host}:{settings.port}  "
+          f"(data: {settings.data_dir})", flush=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, workers=1,
+                log_level=args.log_level)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitdash", description=__doc__)
     sub = p.add_subparsers(dest="command")
@@ -121,6 +147,19 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--disconnect-s", type=float, default=1.0, metavar="S",
                      help="how long the device stays unplugged")
     emu.set_defaults(func=_emulate)
+
+    srv = sub.add_parser("serve", help="run the server (FastAPI on uvicorn)")
+    srv.add_argument("--host", default=None, help="default 127.0.0.1 (GAITDASH_HOST)")
+    srv.add_argument("--port", type=int, default=None, help="default 8000 (GAITDASH_PORT)")
+    srv.add_argument("--data-dir", default=None, help="GAITDASH_DATA_DIR")
+    srv.add_argument("--database-url", default=None,
+                     help="DATABASE_URL; default SQLite in the data directory")
+    srv.add_argument("--serial-port", default=None, help="GAITDASH_SERIAL_PORT")
+    srv.add_argument("--xbee-mode", default=None, choices=["at", "api1", "api2"])
+    srv.add_argument("--workers", type=int, default=1, help="must be 1")
+    srv.add_argument("--no-demo", action="store_true", help="do not add the demo session")
+    srv.add_argument("--log-level", default="info")
+    srv.set_defaults(func=_serve)
     return p
 
 

@@ -1,8 +1,14 @@
-"""Importers: vendor files → :class:`fusion.recording.Recording` in the project's conventions."""
+"""Importers: files → :class:`fusion.recording.Recording` in the project's conventions.
 
+Formats: raw captures and device recordings (:mod:`.capture_format`), gaitdash CSV
+(:mod:`.csv_format`), Xsens MT Manager exports (:mod:`.xsens`, uploads via
+:mod:`.xsens_format`) and gaitdash session exports (:mod:`.session_format`); the server goes
+through :mod:`.registry`. Every bad file raises :class:`ImportFormatError`.
+"""
+
+from app.importers.errors import ImportFormatError
 from app.importers.xsens import (
     CounterGap,
-    ImportFormatError,
     XsensExport,
     find_trial_files,
     load_xsens_recording,

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from app.importers.errors import ImportFormatError
 from fusion.conventions import GRAVITY_M_S2
 from fusion.recording import ModuleSignals, Recording, SensorConfig
 from fusion.rotations import (
@@ -92,23 +93,6 @@ _DEVICE_ID = re.compile(r"_([0-9A-Fa-f]{8})$")
 EARTH_FRAMES = ("auto", "ENU", "NWU")
 #: Largest distance (deg) of the measured heading offset from 0° / 90° to call the frame.
 _FRAME_TOLERANCE_DEG = 25.0
-
-
-class ImportFormatError(ValueError):
-    """A file that is not a readable Xsens export; names the file, line and column."""
-
-    def __init__(self, message: str, *, path: str | Path | None = None,
-                 line: int | None = None, column: str | None = None) -> None:
-        self.path = None if path is None else str(path)
-        self.line = line
-        self.column = column
-        self.reason = message
-        where = self.path or "<text>"
-        if line is not None:
-            where += f", line {line}"
-        if column is not None:
-            where += f", column {column!r}"
-        super().__init__(f"{where}: {message}")
 
 
 @dataclass(frozen=True)

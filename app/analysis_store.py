@@ -1,0 +1,72 @@
+"""A :class:`fusion.Analysis` as a compressed ``.npz`` artifact and a JSON summary.
+
+The arrays (orientations, panel Euler angles, joint angles, trajectories) go to disk; what the
+lists and panels need without loading arrays (quality flags, agreement figures, notes) goes to
+the database row.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fusion import Analysis
+
+__all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz"]
+
+_GROUPS = ("sensor_quat", "segment_quat", "euler_deg", "joint_angles_deg", "trajectories")
+
+
+def analysis_to_npz(a: Analysis) -> bytes:
+    arrays: dict[str, np.ndarray] = {"time_s": np.asarray(a.time_s)}
+    for group in _GROUPS:
+        for name, arr in getattr(a, group).items():
+            arrays[f"{group}/{name}"] = np.asarray(arr, dtype=np.float32)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+@dataclass(frozen=True)
+class StoredAnalysis:
+    """The arrays of a stored analysis, grouped as in :class:`fusion.Analysis`."""
+
+    time_s: np.ndarray
+    groups: dict[str, dict[str, np.ndarray]]
+
+
+def load_npz(data: bytes) -> StoredAnalysis:
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        groups: dict[str, dict[str, np.ndarray]] = {g: {} for g in _GROUPS}
+        for key in z.files:
+            if "/" in key:
+                group, name = key.split("/", 1)
+                groups.setdefault(group, {})[name] = z[key].astype(np.float64)
+        return StoredAnalysis(z["time_s"].astype(np.float64), groups)
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def analysis_summary(a: Analysis) -> dict[str, Any]:
+    """Agreement (per segment/axis and joint) and quality, JSON-able, NaN → null."""
+    def stats(s: Any) -> dict[str, Any]:
+        d = s.to_dict()
+        return {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.items()}
+
+    agreement = {
+        "frame": a.agreement_frame,
+        "segments": {seg: {"geodesic_rmse_deg": _finite(ag.geodesic_rmse_deg),
+                           "heading_offset_deg": ag.heading_offset_deg,
+                           "axes": {ax: stats(s) for ax, s in ag.per_axis.items()}}
+                     for seg, ag in a.reference_agreement.items()},
+        "joints": {j: {ang: stats(s) for ang, s in per.items()}
+                   for j, per in a.joint_agreement.items()},
+    }
+    quality = {seg: q.to_dict() for seg, q in a.quality.items()}
+    return {"agreement": agreement, "quality": quality, "notes": list(a.notes),
+            "settings": a.settings.to_dict()}

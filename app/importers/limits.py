@@ -1,0 +1,35 @@
+"""Limits every importer enforces, in one place so the API can document them.
+
+Why limits: uploads come from outside; a bound on bytes, rows and modules keeps one bad or
+hostile file from exhausting the server's memory, and the plausibility bounds catch unit
+mistakes (deg/s written as rad/s, counts written as g) before they reach the filter.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+#: Largest file any importer reads (bytes). A ten-minute seven-module CSV is ≈ 100 MB, a
+#: ten-minute RAW device recording ≈ 24 MB.
+MAX_FILE_BYTES: Final = 1 << 30
+#: Most data rows of a CSV: two hours at 200 Hz.
+MAX_CSV_ROWS: Final = 1_440_000
+#: Fewest data rows of a CSV (a time axis needs two samples to have a rate).
+MIN_CSV_ROWS: Final = 2
+#: Most modules in one recording: the suit's seven (M1 … M7).
+MAX_MODULES: Final = 7
+#: Longest run of missing samples (s) tolerated in a required channel (gyro, accelerometer);
+#: a shorter run becomes invalid samples the filter bridges, a longer one is an error.
+MAX_NAN_RUN_S: Final = 0.5
+#: Plausibility bounds (any axis); a value beyond is an error naming line and column.
+MAX_ABS_GYRO_RAD_S: Final = 50.0
+MAX_ABS_ACC_G: Final = 50.0
+MAX_ABS_MAG_UT: Final = 5000.0
+#: Largest share of a capture's bytes that may be undecodable (garbage, CRC failures).
+MAX_GARBAGE_FRACTION: Final = 0.5
+#: Bytes of a capture decoded in each XBee mode to detect the mode.
+CAPTURE_DETECT_BYTES: Final = 256 * 1024
+#: Largest uncompressed size of a session export's members (zip-bomb guard).
+MAX_SESSION_UNCOMPRESSED_BYTES: Final = 2 << 30
+#: Most files in one Xsens upload (seven sensors plus spares and the mapping XML).
+MAX_XSENS_FILES: Final = 16

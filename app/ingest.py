@@ -1,0 +1,73 @@
+"""From an uploaded file (or the synthetic demo) to a stored session with its analysis queued.
+
+The imported recording is stored once, as a gaitdash session export (the same format a user
+can download and move to another installation), so every later step — analysis, re-analysis,
+export — starts from one immutable, checksummed artifact.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select
+
+from app.importers import ImportFormatError
+from app.importers.session_format import export_session
+from app.models import Artifact, Session, Subject
+from fusion import Recording
+
+__all__ = ["store_session"]
+
+
+def _subject_id(db_session: Any, code: str | None) -> str | None:
+    if not code:
+        return None
+    subj = db_session.scalar(select(Subject).where(Subject.code == code))
+    if subj is None:
+        subj = Subject(code=code)
+        db_session.add(subj)
+        db_session.flush()
+    return str(subj.id)
+
+
+def store_session(st: Any, recording: Recording, *, owner: str, source_format: str,
+                  source_filename: str, subject_code: str | None = None, notes: str = "",
+                  report: dict[str, Any] | None = None, raw_upload: Path | None = None,
+                  calibration_used: dict[str, Any] | None = None) -> str:
+    """Store the recording (and the raw upload, if any) and queue its analysis."""
+    with st.db.session() as s:
+        sess = Session(owner=owner, state="finalising", source_format=source_format,
+                       source_filename=source_filename, notes=notes,
+                       subject_id=_subject_id(s, subject_code),
+                       device_config=recording.metadata.get("device_config"),
+                       import_report=report or {}, calibration_used=calibration_used or {})
+        s.add(sess)
+        s.flush()
+        session_id = str(sess.id)
+    try:
+        blob = export_session(recording, {"session_id": session_id, "source": source_format})
+        stored = [("recording", st.store.put_bytes(session_id, "recording.gaitdash.zip", blob))]
+        if raw_upload is not None:
+            suffix = Path(source_filename).suffix or ".bin"
+            stored.append(("upload", st.store.put_file(session_id, f"upload{suffix}",
+                                                       raw_upload)))
+        with st.db.session() as s:
+            for kind, f in stored:
+                s.add(Artifact(session_id=session_id, kind=kind, relpath=f.relpath,
+                               sha256=f.sha256, size_bytes=f.size_bytes))
+    except Exception:
+        st.store.delete_session(session_id)
+        with st.db.session() as s:
+            obj = s.get(Session, session_id)
+            if obj is not None:
+                s.delete(obj)
+        raise
+    st.jobs.submit(session_id)
+    return session_id
+
+
+def import_error_detail(e: ImportFormatError) -> dict[str, Any]:
+    return {k: getattr(e, k) for k in ("file", "line", "column") if getattr(e, k, None)
+            is not None}
+

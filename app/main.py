@@ -1,0 +1,95 @@
+"""The FastAPI application: composed from settings, database, artifact store and job runner.
+
+One process, one uvicorn worker: the live link, the viser scenes and the WebSocket subscribers
+live in its memory (``gaitdash serve`` refuses more workers). Analyses run in the job runner's
+threads, never on the event loop.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+
+from fastapi import FastAPI, Request
+from sqlalchemy import func, select
+
+from app.auth import WebSocketRegistry
+from app.db import Database, migrate
+from app.errors import ApiError, install_error_handlers
+from app.jobs import JobRunner
+from app.models import Session
+from app.settings import Settings
+from app.storage import ArtifactStore
+from fusion import Recording
+
+__all__ = ["AppState", "create_app", "state_of"]
+
+log = logging.getLogger("gaitdash")
+
+
+@dataclass
+class AppState:
+    settings: Settings
+    db: Database
+    store: ArtifactStore
+    jobs: JobRunner
+    sockets: WebSocketRegistry
+
+
+def state_of(request: Request) -> AppState:
+    st: AppState | None = getattr(request.app.state, "gaitdash", None)
+    if st is None:
+        raise ApiError(503, "starting", "the server is still starting")
+    return st
+
+
+def _load_recording(data: bytes) -> Recording:
+    from app.importers.session_format import import_session
+
+    return import_session(data)[0]
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """The app for ``settings``; the database is migrated and swept when it starts."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        migrate(settings.database_url)
+        db = Database(settings.database_url)
+        store = ArtifactStore(settings.artifact_dir, settings.tmp_dir)
+        swept = store.sweep_tmp()
+        jobs = JobRunner(db, store, workers=settings.analysis_workers,
+                         load_recording=_load_recording)
+        st = AppState(settings, db, store, jobs, WebSocketRegistry())
+        app.state.gaitdash = st
+        recovered = jobs.recover()
+        log.info("gaitdash started: %s; tmp files swept: %d", recovered, swept)
+        if settings.seed_demo:
+            with db.session() as s:
+                empty = s.scalar(select(func.count()).select_from(Session)) == 0
+            if empty:
+                from app.demo import add_demo_session
+
+                add_demo_session(st)
+        from fusion import warm_up
+
+        warm_up()
+        try:
+            yield
+        finally:
+            jobs.shutdown()
+            db.dispose()
+
+    app = FastAPI(title="gaitdash", version="0.1.0", lifespan=lifespan,
+                  description="Gait sessions from the seven-module MARG suit: upload, analyse "
+                              "with the double-stage fusion, read series and agreement.")
+    install_error_handlers(app)
+    from app.routers import health, sessions, subjects
+
+    app.include_router(health.router)
+    app.include_router(subjects.router)
+    app.include_router(sessions.router)
+    return app

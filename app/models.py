@@ -1,0 +1,132 @@
+"""The data model: subjects, the suit's modules, sessions, their artifacts, jobs, analyses.
+
+One SQLAlchemy ORM schema for SQLite and PostgreSQL; migrations in ``app/migrations``.
+Sessions move ``recording → finalising → analysing → ready | interrupted | failed``; the id
+exists from the start so a live session can be referred to before it stops.
+"""
+
+from __future__ import annotations
+
+import uuid
+from datetime import UTC, datetime
+from typing import Any, ClassVar
+
+from sqlalchemy import JSON, Float, ForeignKey, Integer, String, Text
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+__all__ = ["SESSION_STATES", "Analysis", "Artifact", "Base", "Job", "Module", "Session",
+           "Subject", "new_id", "utcnow"]
+
+SESSION_STATES = ("recording", "finalising", "analysing", "ready", "interrupted", "failed")
+JOB_STATES = ("queued", "running", "done", "failed")
+
+
+def new_id() -> str:
+    return uuid.uuid4().hex
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC).replace(tzinfo=None)
+
+
+class Base(DeclarativeBase):
+    type_annotation_map: ClassVar[dict[Any, Any]] = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class Subject(Base):
+    """A patient or participant, by pseudonymous code only."""
+
+    __tablename__ = "subjects"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    code: Mapped[str] = mapped_column(String(64), unique=True, index=True)
+    height_m: Mapped[float | None] = mapped_column(Float)
+    leg_length_m: Mapped[float | None] = mapped_column(Float)
+    affected_side: Mapped[str | None] = mapped_column(String(8))
+    notes: Mapped[str] = mapped_column(Text, default="")
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    sessions: Mapped[list[Session]] = relationship(back_populates="subject")
+
+
+class Module(Base):
+    """One sensor of the suit with its latest calibration record."""
+
+    __tablename__ = "modules"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    device_id: Mapped[int] = mapped_column(Integer, default=0)
+    module_code: Mapped[str] = mapped_column(String(4))  # "M1" … "M7"
+    calibration: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    calibrated_at: Mapped[datetime | None] = mapped_column()
+
+
+class Session(Base):
+    __tablename__ = "sessions"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    owner: Mapped[str] = mapped_column(String(64))
+    subject_id: Mapped[str | None] = mapped_column(ForeignKey("subjects.id"), index=True)
+    recorded_at: Mapped[datetime] = mapped_column(default=utcnow)
+    protocol: Mapped[str] = mapped_column(String(64), default="walk")
+    state: Mapped[str] = mapped_column(String(16), default="recording", index=True)
+    source_format: Mapped[str] = mapped_column(String(16), default="")
+    source_filename: Mapped[str] = mapped_column(String(255), default="")
+    device_config: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    calibration_used: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    import_report: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    notes: Mapped[str] = mapped_column(Text, default="")
+    events: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    error: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    subject: Mapped[Subject | None] = relationship(back_populates="sessions")
+    artifacts: Mapped[list[Artifact]] = relationship(cascade="all, delete-orphan",
+                                                     back_populates="session")
+    jobs: Mapped[list[Job]] = relationship(cascade="all, delete-orphan",
+                                           back_populates="session")
+    analysis: Mapped[Analysis | None] = relationship(cascade="all, delete-orphan",
+                                                     back_populates="session")
+
+
+class Artifact(Base):
+    """An immutable file of a session (imported recording, analysis arrays, raw upload)."""
+
+    __tablename__ = "artifacts"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    session_id: Mapped[str] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"),
+                                            index=True)
+    kind: Mapped[str] = mapped_column(String(16))  # "upload" | "recording" | "analysis"
+    relpath: Mapped[str] = mapped_column(String(512))
+    sha256: Mapped[str] = mapped_column(String(64))
+    size_bytes: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    session: Mapped[Session] = relationship(back_populates="artifacts")
+
+
+class Job(Base):
+    """A background analysis; its progress survives a restart because it lives here."""
+
+    __tablename__ = "jobs"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    session_id: Mapped[str] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"),
+                                            index=True)
+    state: Mapped[str] = mapped_column(String(16), default="queued", index=True)
+    stage: Mapped[str] = mapped_column(String(32), default="queued")
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    error: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column()
+    finished_at: Mapped[datetime | None] = mapped_column()
+    session: Mapped[Session] = relationship(back_populates="jobs")
+
+
+class Analysis(Base):
+    """The stored result: numbers beside their quality flags; arrays in an artifact."""
+
+    __tablename__ = "analyses"
+    session_id: Mapped[str] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"),
+                                            primary_key=True)
+    settings: Mapped[dict[str, Any]] = mapped_column(JSON)
+    quality: Mapped[dict[str, Any]] = mapped_column(JSON)
+    agreement: Mapped[dict[str, Any]] = mapped_column(JSON)
+    notes: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    session: Mapped[Session] = relationship(back_populates="analysis")

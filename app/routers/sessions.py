@@ -1,0 +1,255 @@
+"""Sessions: upload, list and search, detail with job progress, series, agreement, exports."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import FileResponse, PlainTextResponse, Response
+from pydantic import BaseModel
+from sqlalchemy import select
+
+from app.analysis_store import load_npz
+from app.auth import CurrentPrincipal
+from app.errors import ApiError, ErrorBody
+from app.importers import ImportFormatError
+from app.ingest import import_error_detail, store_session
+from app.main import AppState, state_of
+from app.models import Job, Session, Subject
+from app.upload import read_multipart
+
+router = APIRouter(prefix="/api/sessions", tags=["sessions"])
+State = Annotated[AppState, Depends(state_of)]
+ERRORS: dict[int | str, dict[str, Any]] = {
+    c: {"model": ErrorBody} for c in (400, 404, 409, 413, 415, 422)}
+
+UPLOAD_SCHEMA = {
+    "requestBody": {
+        "required": True,
+        "content": {"multipart/form-data": {"schema": {
+            "type": "object",
+            "required": ["file"],
+            "properties": {
+                "file": {"type": "array", "items": {"type": "string", "format": "binary"},
+                         "description": "one recording file (raw capture, device recording, "
+                                        "CSV, session export), or several Xsens .txt files"},
+                "format": {"type": "string",
+                           "enum": ["auto", "capture", "csv", "xsens", "session"]},
+                "xbee_mode": {"type": "string", "enum": ["at", "api1", "api2"]},
+                "subject_code": {"type": "string"},
+                "mapping": {"type": "string", "description": "JSON object, Xsens device id → "
+                            "segment (pelvis, left_thigh, …), when no myIMUMappings.xml is "
+                            "uploaded"},
+                "notes": {"type": "string"},
+            }}}},
+    }
+}
+
+
+class JobOut(BaseModel):
+    state: str
+    stage: str
+    progress: float
+    error: str | None
+
+
+class SessionOut(BaseModel):
+    id: str
+    state: str
+    owner: str
+    subject_code: str | None
+    recorded_at: datetime
+    protocol: str
+    source_format: str
+    source_filename: str
+    notes: str
+    error: str | None
+    job: JobOut | None
+    quality: dict[str, Any] | None = None
+    notes_analysis: list[Any] | None = None
+    import_report: dict[str, Any] | None = None
+
+
+def _latest_job(sess: Session) -> Job | None:
+    return max(sess.jobs, key=lambda j: j.created_at, default=None)
+
+
+def _out(sess: Session, *, detail: bool = False) -> SessionOut:
+    job = _latest_job(sess)
+    return SessionOut(
+        id=sess.id, state=sess.state, owner=sess.owner,
+        subject_code=sess.subject.code if sess.subject else None,
+        recorded_at=sess.recorded_at, protocol=sess.protocol,
+        source_format=sess.source_format, source_filename=sess.source_filename,
+        notes=sess.notes, error=sess.error,
+        job=JobOut(state=job.state, stage=job.stage, progress=job.progress, error=job.error)
+        if job else None,
+        quality=sess.analysis.quality if detail and sess.analysis else None,
+        notes_analysis=sess.analysis.notes if detail and sess.analysis else None,
+        import_report={k: v for k, v in (sess.import_report or {}).items() if k != "strides"}
+        if detail else None,
+    )
+
+
+@router.post("", status_code=202, openapi_extra=UPLOAD_SCHEMA, responses=ERRORS)
+async def upload_session(request: Request, st: State, who: CurrentPrincipal) -> SessionOut:
+    """Upload a recording; the analysis runs in the background (poll the session's job)."""
+    form = await read_multipart(request, st.store, st.settings.max_upload_bytes)
+    try:
+        if not form.files:
+            raise ApiError(400, "no_file", "the upload has no file part")
+        fmt = form.fields.get("format", "auto")
+        options = {"xbee_mode": form.fields.get("xbee_mode")} if form.fields.get("xbee_mode") \
+            else {}
+        mapping = _mapping(form.fields.get("mapping"))
+        result = await asyncio.to_thread(_import, form, fmt, options, mapping)
+        raw = form.files[0].path if len(form.files) == 1 else None
+        session_id = await asyncio.to_thread(
+            store_session, st, result.recording, owner=who.id, source_format=result.format,
+            source_filename=", ".join(f.filename for f in form.files),
+            subject_code=form.fields.get("subject_code") or None,
+            notes=form.fields.get("notes", ""), report=result.report, raw_upload=raw)
+    except ImportFormatError as e:
+        raise ApiError(422, "bad_file", str(e), import_error_detail(e)) from e
+    finally:
+        form.discard()
+    with st.db.session() as s:
+        sess = s.get(Session, session_id)
+        assert sess is not None
+        return _out(sess)
+
+
+def _mapping(text: str | None) -> dict[str, str] | None:
+    if not text:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ApiError(400, "bad_mapping", f"mapping is not JSON: {e}") from e
+    if not isinstance(value, dict) or not all(isinstance(k, str) and isinstance(v, str)
+                                              for k, v in value.items()):
+        raise ApiError(400, "bad_mapping", "mapping must be a JSON object of strings")
+    return value
+
+
+def _import(form: Any, fmt: str, options: dict[str, Any],
+            mapping: dict[str, str] | None) -> Any:
+    from app.importers.registry import import_file, import_xsens_files
+
+    if len(form.files) > 1 or fmt == "xsens":
+        return import_xsens_files([f.path for f in form.files],
+                                  [f.filename for f in form.files], mapping, options=options)
+    f = form.files[0]
+    return import_file(f.path, filename=f.filename, fmt=None if fmt == "auto" else fmt,
+                       options=options)
+
+
+@router.get("", responses=ERRORS)
+def list_sessions(st: State, who: CurrentPrincipal,
+                  subject: Annotated[str | None, Query(description="subject code")] = None,
+                  state: Annotated[str | None, Query()] = None,
+                  q: Annotated[str | None, Query(description="file name or notes contain")]
+                  = None) -> list[SessionOut]:
+    with st.db.session() as s:
+        stmt = select(Session).order_by(Session.created_at.desc())
+        if subject:
+            stmt = stmt.join(Subject).where(Subject.code == subject)
+        if state:
+            stmt = stmt.where(Session.state == state)
+        if q:
+            stmt = stmt.where(Session.source_filename.contains(q) | Session.notes.contains(q))
+        return [_out(x) for x in s.scalars(stmt)]
+
+
+def _session(s: Any, session_id: str) -> Session:
+    sess = s.get(Session, session_id)
+    if sess is None:
+        raise ApiError(404, "not_found", f"no session {session_id}")
+    return sess
+
+
+@router.get("/{session_id}", responses=ERRORS)
+def get_session(session_id: str, st: State, who: CurrentPrincipal) -> SessionOut:
+    with st.db.session() as s:
+        return _out(_session(s, session_id), detail=True)
+
+
+@router.delete("/{session_id}", status_code=204, responses=ERRORS)
+def delete_session(session_id: str, st: State, who: CurrentPrincipal) -> Response:
+    with st.db.session() as s:
+        s.delete(_session(s, session_id))
+    st.store.delete_session(session_id)
+    return Response(status_code=204)
+
+
+def _artifact_bytes(st: AppState, session_id: str, kind: str) -> bytes:
+    with st.db.session() as s:
+        sess = _session(s, session_id)
+        art = next((a for a in sess.artifacts if a.kind == kind), None)
+        if art is None:
+            raise ApiError(409, "not_ready", f"session {session_id} has no {kind} yet "
+                           f"(state {sess.state})")
+        relpath = art.relpath
+    return st.store.path(relpath).read_bytes()
+
+
+SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory"]
+
+
+@router.get("/{session_id}/series", responses=ERRORS)
+def get_series(session_id: str, st: State, who: CurrentPrincipal,
+               kind: SeriesKind = "joints",
+               max_points: Annotated[int, Query(ge=10, le=200_000)] = 2000) -> dict[str, Any]:
+    """Time series, decimated to ``max_points`` per series with each bucket's min and max."""
+    from app.series import stored_series_payload
+
+    stored = load_npz(_artifact_bytes(st, session_id, "analysis"))
+    return stored_series_payload(stored, kind, max_points=max_points)
+
+
+@router.get("/{session_id}/agreement", responses=ERRORS)
+def get_agreement(session_id: str, st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    with st.db.session() as s:
+        sess = _session(s, session_id)
+        if sess.analysis is None:
+            raise ApiError(409, "not_ready", f"session {session_id} is {sess.state}")
+        return {"agreement": sess.analysis.agreement, "quality": sess.analysis.quality}
+
+
+@router.get("/{session_id}/export/session", responses=ERRORS)
+def export_session_file(session_id: str, st: State, who: CurrentPrincipal) -> Response:
+    data = _artifact_bytes(st, session_id, "recording")
+    return Response(data, media_type="application/zip", headers={
+        "Content-Disposition": f'attachment; filename="{session_id}.gaitdash.zip"'})
+
+
+@router.get("/{session_id}/export/raw", responses=ERRORS)
+def export_raw(session_id: str, st: State, who: CurrentPrincipal) -> FileResponse:
+    with st.db.session() as s:
+        sess = _session(s, session_id)
+        art = next((a for a in sess.artifacts if a.kind == "upload"), None)
+        if art is None:
+            raise ApiError(404, "no_raw", "this session has no raw upload")
+        path = st.store.path(art.relpath)
+        name = sess.source_filename or path.name
+    return FileResponse(path, filename=name)
+
+
+@router.get("/{session_id}/export/angles.csv", responses=ERRORS)
+def export_angles(session_id: str, st: State, who: CurrentPrincipal) -> PlainTextResponse:
+    from app.exports import stored_angles_csv
+
+    stored = load_npz(_artifact_bytes(st, session_id, "analysis"))
+    return PlainTextResponse(stored_angles_csv(stored, session_id=session_id),
+                             media_type="text/csv")
+
+
+@router.get("/{session_id}/export/opensense.sto", responses=ERRORS)
+def export_sto(session_id: str, st: State, who: CurrentPrincipal) -> PlainTextResponse:
+    from app.exports import stored_opensense_sto
+
+    stored = load_npz(_artifact_bytes(st, session_id, "analysis"))
+    return PlainTextResponse(stored_opensense_sto(stored), media_type="text/plain")

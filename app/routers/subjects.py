@@ -1,0 +1,68 @@
+"""Subjects: pseudonymous codes with the few anthropometrics the analysis can use."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+
+from app.auth import CurrentPrincipal
+from app.errors import ApiError
+from app.main import AppState, state_of
+from app.models import Subject
+
+router = APIRouter(prefix="/api/subjects", tags=["subjects"])
+State = Annotated[AppState, Depends(state_of)]
+
+
+class SubjectIn(BaseModel):
+    code: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$",
+                      description="pseudonymous code: never a name")
+    height_m: float | None = Field(default=None, gt=0.5, lt=2.6)
+    leg_length_m: float | None = Field(default=None, gt=0.2, lt=1.5)
+    affected_side: str | None = Field(default=None, pattern="^(left|right|both|none)$")
+    notes: str = ""
+
+
+class SubjectOut(SubjectIn):
+    id: str
+    created_at: datetime
+
+
+def _out(s: Subject) -> SubjectOut:
+    return SubjectOut(id=s.id, code=s.code, height_m=s.height_m, leg_length_m=s.leg_length_m,
+                      affected_side=s.affected_side, notes=s.notes, created_at=s.created_at)
+
+
+@router.post("", status_code=201)
+def create_subject(body: SubjectIn, st: State, who: CurrentPrincipal) -> SubjectOut:
+    with st.db.session() as s:
+        if s.scalar(select(Subject).where(Subject.code == body.code)) is not None:
+            raise ApiError(409, "duplicate_subject", f"subject code {body.code!r} exists")
+        subj = Subject(**body.model_dump())
+        s.add(subj)
+        s.flush()
+        return _out(subj)
+
+
+@router.get("")
+def list_subjects(st: State, who: CurrentPrincipal,
+                  q: Annotated[str | None, Query(description="code contains")] = None
+                  ) -> list[SubjectOut]:
+    with st.db.session() as s:
+        stmt = select(Subject).order_by(Subject.code)
+        if q:
+            stmt = stmt.where(Subject.code.contains(q))
+        return [_out(x) for x in s.scalars(stmt)]
+
+
+@router.get("/{subject_id}")
+def get_subject(subject_id: str, st: State, who: CurrentPrincipal) -> SubjectOut:
+    with st.db.session() as s:
+        subj = s.get(Subject, subject_id)
+        if subj is None:
+            raise ApiError(404, "not_found", f"no subject {subject_id}")
+        return _out(subj)

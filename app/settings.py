@@ -1,0 +1,107 @@
+"""Server settings: one frozen object from the environment and the command line.
+
+A fresh install with nothing configured starts on an embedded default: data in
+``~/.local/share/gaitdash`` (or ``$GAITDASH_DATA_DIR``), SQLite in it, 127.0.0.1:8000.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Settings"]
+
+_MIB = 1024 * 1024
+
+
+def _default_data_dir(env: Mapping[str, str]) -> Path:
+    base = env.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "gaitdash"
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Everything the server is told. Refuses unsafe values in ``__post_init__``.
+
+    Attributes:
+        data_dir: where the database (SQLite), artifacts and temporary uploads live.
+        database_url: SQLAlchemy URL; default SQLite in ``data_dir`` (``DATABASE_URL``).
+        host, port: where uvicorn listens. Anything but loopback needs
+            ``allow_remote`` until accounts exist (patient data).
+        serial_port, xbee_mode: the live source ("at", "api1", "api2").
+        max_upload_bytes: enforced while the body streams in. Default 512 MiB (a ten-minute
+            seven-module CSV is ≈ 100 MB).
+        seed_demo: on an empty database, add the synthetic demo session.
+        analysis_workers: threads for analyses (the numba kernel releases the GIL).
+    """
+
+    data_dir: Path
+    database_url: str = ""
+    host: str = "127.0.0.1"
+    port: int = 8000
+    serial_port: str | None = None
+    xbee_mode: str = "at"
+    max_upload_bytes: int = 512 * _MIB
+    seed_demo: bool = True
+    analysis_workers: int = 1
+    allow_remote: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "data_dir", Path(self.data_dir).expanduser().resolve())
+        if not self.database_url:
+            object.__setattr__(self, "database_url",
+                               f"sqlite:///{self.data_dir / 'gaitdash.db'}")
+        if not _is_loopback(self.host) and not self.allow_remote:
+            raise ValueError(f"refusing to listen on {self.host}: patient data; use 127.0.0.1 "
+                             "or set GAITDASH_ALLOW_REMOTE=1 behind an authenticating proxy")
+        if not 0 < self.port < 65536:
+            raise ValueError(f"port {self.port} out of range")
+        if self.xbee_mode not in ("at", "api1", "api2"):
+            raise ValueError(f"xbee_mode must be at, api1 or api2, not {self.xbee_mode!r}")
+        if self.max_upload_bytes <= 0:
+            raise ValueError("max_upload_bytes must be positive")
+        if self.analysis_workers < 1:
+            raise ValueError("analysis_workers must be ≥ 1")
+
+    @property
+    def tmp_dir(self) -> Path:
+        return self.data_dir / "tmp"
+
+    @property
+    def artifact_dir(self) -> Path:
+        return self.data_dir / "artifacts"
+
+    @classmethod
+    def from_env(cls, env: Mapping[str, str] | None = None, **overrides: Any) -> Settings:
+        """Settings from ``GAITDASH_*`` / ``DATABASE_URL``; keyword overrides (the CLI) win."""
+        env = os.environ if env is None else env
+        kw: dict[str, Any] = {
+            "data_dir": Path(env.get("GAITDASH_DATA_DIR") or _default_data_dir(env)),
+            "database_url": env.get("DATABASE_URL", ""),
+            "host": env.get("GAITDASH_HOST", "127.0.0.1"),
+            "port": int(env.get("GAITDASH_PORT", "8000")),
+            "serial_port": env.get("GAITDASH_SERIAL_PORT") or None,
+            "xbee_mode": env.get("GAITDASH_XBEE_MODE", "at"),
+            "max_upload_bytes": int(env.get("GAITDASH_MAX_UPLOAD_BYTES", str(512 * _MIB))),
+            "seed_demo": env.get("GAITDASH_SEED_DEMO", "1") not in ("0", "false", "no"),
+            "allow_remote": env.get("GAITDASH_ALLOW_REMOTE", "0") in ("1", "true", "yes"),
+        }
+        kw.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**kw)
+
+    def with_(self, **changes: Any) -> Settings:
+        return replace(self, **changes)
