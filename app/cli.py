@@ -103,7 +103,8 @@ def _serve(args: argparse.Namespace) -> int:
         settings = Settings.from_env(data_dir=args.data_dir, database_url=args.database_url,
                                      host=args.host, port=args.port,
                                      serial_port=args.serial_port, xbee_mode=args.xbee_mode,
-                                     seed_demo=False if args.no_demo else None)
+                                     seed_demo=False if args.no_demo else None,
+                                     extra={"emulator": True} if args.emulator else None)
     except ValueError as e:
         print(f"gaitdash serve: {e}", file=sys.stderr)
         return 2
@@ -158,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--xbee-mode", default=None, choices=["at", "api1", "api2"])
     srv.add_argument("--workers", type=int, default=1, help="must be 1")
     srv.add_argument("--no-demo", action="store_true", help="do not add the demo session")
+    srv.add_argument("--emulator", action="store_true",
+                     help="attach the device emulator (a pty in the data directory) as the "
+                          "live source")
     srv.add_argument("--log-level", default="info")
     srv.set_defaults(func=_serve)
     return p

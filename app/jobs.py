@@ -48,10 +48,11 @@ class JobRunner:
         self._pool.submit(self._run, job_id)
         return job_id
 
-    def recover(self) -> dict[str, int]:
+    def recover(self) -> dict[str, Any]:
         """Sweep states left by a crash: requeue jobs, interrupt unfinished recordings."""
         requeue: list[str] = []
-        failed = interrupted = 0
+        interrupted: list[str] = []
+        failed = 0
         with self.db.session() as s:
             for job in s.scalars(select(Job).where(Job.state.in_(("queued", "running")))):
                 if job.attempts >= MAX_ATTEMPTS:
@@ -66,10 +67,11 @@ class JobRunner:
             for sess in s.scalars(select(Session).where(Session.state.in_(("recording",
                                                                             "finalising")))):
                 sess.state = "interrupted"
-                interrupted += 1
+                interrupted.append(sess.id)
         for job_id in requeue:
             self._pool.submit(self._run, job_id)
-        return {"requeued": len(requeue), "failed": failed, "interrupted": interrupted}
+        return {"requeued": len(requeue), "failed": failed,
+                "interrupted": len(interrupted), "interrupted_ids": interrupted}
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

@@ -11,6 +11,7 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
+from typing import Any
 
 from fastapi import FastAPI, Request
 from sqlalchemy import func, select
@@ -36,6 +37,8 @@ class AppState:
     store: ArtifactStore
     jobs: JobRunner
     sockets: WebSocketRegistry
+    live: Any = None
+    emulator: Any = None
 
 
 def state_of(request: Request) -> AppState:
@@ -66,6 +69,19 @@ def create_app(settings: Settings) -> FastAPI:
         st = AppState(settings, db, store, jobs, WebSocketRegistry())
         app.state.gaitdash = st
         recovered = jobs.recover()
+        from app.live import LiveManager, recover_journal
+
+        for session_id in recovered.pop("interrupted_ids"):
+            recover_journal(st, session_id)
+        st.live = LiveManager(st)
+        if settings.extra.get("emulator"):
+            from hardware.emulator import Emulator
+
+            st.emulator = Emulator(mode=settings.xbee_mode,  # type: ignore[arg-type]
+                                   link=settings.data_dir / "emulator.tty",
+                                   register=False)
+            st.emulator.start()
+            st.settings = st.settings.with_(serial_port=st.emulator.path)
         log.info("gaitdash started: %s; tmp files swept: %d", recovered, swept)
         if settings.seed_demo:
             with db.session() as s:
@@ -80,6 +96,10 @@ def create_app(settings: Settings) -> FastAPI:
         try:
             yield
         finally:
+            if st.live is not None and st.live.active:
+                st.live.stop()
+            if st.emulator is not None:
+                st.emulator.stop()
             jobs.shutdown()
             db.dispose()
 
@@ -87,9 +107,10 @@ def create_app(settings: Settings) -> FastAPI:
                   description="Gait sessions from the seven-module MARG suit: upload, analyse "
                               "with the double-stage fusion, read series and agreement.")
     install_error_handlers(app)
-    from app.routers import health, sessions, subjects
+    from app.routers import health, live, sessions, subjects
 
     app.include_router(health.router)
+    app.include_router(live.router)
     app.include_router(subjects.router)
     app.include_router(sessions.router)
     return app

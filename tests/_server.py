@@ -26,14 +26,20 @@ class ServerProcess:
     """Start, stop, kill and restart one server on one data directory and database."""
 
     def __init__(self, data_dir: Path, database_url: str | None = None, *,
-                 demo: bool = False, env: dict[str, str] | None = None) -> None:
+                 demo: bool = False, env: dict[str, str] | None = None,
+                 args: list[str] | None = None) -> None:
         self.data_dir = data_dir
         self.database_url = database_url
         self.demo = demo
         self.env = env or {}
+        self.args = args or []
         self.port = free_port()
         self.proc: subprocess.Popen[bytes] | None = None
         self.log = data_dir / "server.log"
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}"
 
     @property
     def url(self) -> str:
@@ -47,6 +53,7 @@ class ServerProcess:
             cmd += ["--database-url", self.database_url]
         if not self.demo:
             cmd.append("--no-demo")
+        cmd += self.args
         env = {**os.environ, **self.env}
         with self.log.open("ab") as log:
             self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)

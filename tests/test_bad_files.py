@@ -110,6 +110,14 @@ def ragged() -> bytes:
     return csv(rows=rows)
 
 
+def crlf_blank_lines() -> bytes:
+    """CRLF line ends, a blank and a whitespace-only line: line numbers still count them."""
+    rows = lines()
+    rows[60] = rows[60].replace(rows[60].split(",")[3], "oops", 1)  # row 60 → line 62 …
+    rows[10:10] = ["", "   "]  # … then two more lines above it → line 64
+    return (",".join(NAMES) + "\r\n" + "\r\n".join(rows) + "\r\n").encode()
+
+
 def absurd(col: int, value: float) -> bytes:
     t = table()
     t[28, col - 1] = value
@@ -265,6 +273,8 @@ CASES = [
          "M1: incomplete gyr columns: missing M1_gyr_z_rad_s", line=1),
     Case("csv-non-numeric-cell", "cells.csv", lambda: with_cell(57, 4, "abc"),
          "non-numeric cell 'abc'", line=57, column="M1_gyr_z_rad_s", column_number=4),
+    Case("csv-crlf-blank-lines", "crlf.csv", crlf_blank_lines, "non-numeric cell 'oops'",
+         line=64, column="M1_gyr_z_rad_s", column_number=4),
     Case("csv-decimal-comma", "komma.csv", decimal_comma, "decimal commas are not accepted",
          line=5, column_number=1),
     Case("csv-nan-run", "gap.csv", lambda: nan_run(22, 120),
@@ -321,6 +331,10 @@ CASES = [
     Case("csv-bad-config-value", "cfg.csv",
          lambda: csv(head="# source: bench\n# config.sample_rate_hz: fast\n"),
          "config.sample_rate_hz: expected a number, found 'fast'", line=2),
+    Case("csv-segment-clash", "seg.csv", lambda: csv(head="# segments: M1=left_thigh\n"),
+         "two modules on segment 'left_thigh'", line=1),
+    Case("csv-unknown-segment", "seg2.csv", lambda: csv(head="# segments: M1=torso\n"),
+         "segments: unknown segment 'torso'", line=1),
     Case("csv-too-many-rows", "long.csv", csv, "more than 100 data rows",
          options={"max_rows": 100}),
     # --- format detection

@@ -41,7 +41,10 @@ from hardware.xbee import transport_encode
 
 SHARED = Path(os.environ.get("GAITDASH_SHARED",
                              Path(__file__).resolve().parents[1].parent / "shared"))
-WALK_DIR = SHARED / "data" / "xsens-opensim" / "opensense-walk"
+XSENS_DIR = SHARED / "data" / "xsens-opensim"
+WALK_DIR = XSENS_DIR / "opensense-walk"
+REAL_EXPORTS = sorted(p for p in XSENS_DIR.glob("*.txt") if p.name != "LICENSE.txt") \
+    if XSENS_DIR.is_dir() else []
 needs_xsens = pytest.mark.skipif(not WALK_DIR.is_dir(),
                                  reason=f"shared Xsens exports not found at {WALK_DIR}")
 CHANNELS = ("gyr_rad_s", "gyr_increment_rad", "acc_m_s2", "vel_increment_m_s", "mag",
@@ -377,6 +380,20 @@ def test_xsens_explicit_mapping_temp_names(tmp_path: Path) -> None:
     assert res.report["mapping_source"] == "argument"
     one = import_file(temps[0], filename=txt[0].name, options={"segment": "right_foot"})
     assert one.format == "xsens" and list(one.recording.modules) == ["right_foot"]
+
+
+@needs_xsens
+@pytest.mark.parametrize("path", REAL_EXPORTS, ids=lambda p: p.name)
+def test_every_real_export_through_the_registry(path: Path, tmp_path: Path) -> None:
+    """Each real MT Manager export is detected as Xsens and imports as one module."""
+    assert detect_format(path.name, path.read_bytes()[:65536]) == "xsens"
+    tmp = _write(tmp_path, "upload.tmp", path.read_bytes())
+    res = import_file(tmp, filename=path.name, options={"segment": "left_foot", "rate_hz": 100})
+    assert res.format == "xsens" and list(res.recording.modules) == ["left_foot"]
+    s = res.recording.modules["left_foot"]
+    assert s.module == "M4" and s.n_samples >= 3
+    assert res.report["sensors"]["left_foot"]["device_id"] == path.stem.rsplit("_", 1)[1]
+    assert "upload.tmp" not in str(res.report)
 
 
 # ------------------------------------------------------------------------------- registry

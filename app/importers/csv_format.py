@@ -98,6 +98,7 @@ _META = re.compile(r"^#\s*([A-Za-z_][A-Za-z0-9_.\-]*)\s*:\s?(.*)$")
 _NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)",
                      re.IGNORECASE)
 _DECIMAL_COMMA = re.compile(r"^[+-]?\d+,\d+$")
+_NON_SPACE = re.compile(rb"\S")
 _MAX_COMMENTS = 100
 _MAX_IGNORED_LISTED = 20
 
@@ -164,22 +165,23 @@ CSV_SCHEMA: Final[dict[str, Any]] = {
 
 # --------------------------------------------------------------------------- text layer
 
-def _decode_text(data: bytes, path: str, warnings: list[str]) -> str:
-    """The file as text with ``\\n`` line ends; refuses UTF-16/32 and binary data."""
+def _check_text(data: bytes, path: str) -> None:
+    """Refuse UTF-16/32 and binary data (the text itself is decoded per header line; the body
+    stays bytes for the C parser)."""
     if data.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise ImportFormatError("UTF-16/UTF-32 text (byte-order mark): save the CSV as UTF-8",
                                 path=path)
     head = data[:4096]
     nul = head.find(b"\x00")
     if nul >= 0:
-        ascii_pairs = head[0::2] if nul % 2 else head[1::2]  # the non-zero half
+        chars = head[0::2] if nul % 2 else head[1::2]  # the half without the zeros
         if len(head) >= 4 and head.count(b"\x00") >= len(head) // 2 - 1 and all(
-                32 <= b < 127 or b in (9, 10, 13) for b in ascii_pairs[:64]):
+                32 <= c < 127 or c in (9, 10, 13) for c in chars[:64]):
             raise ImportFormatError("UTF-16 text (every other byte is 0): save the CSV as "
                                     "UTF-8", path=path)
         raise ImportFormatError(f"not a text file: binary data (a 0 byte at offset {nul})",
                                 path=path)
-    controls = sum(1 for b in head if b < 32 and b not in (9, 10, 13))
+    controls = sum(1 for c in head if c < 32 and c not in (9, 10, 13))
     if controls > max(2, len(head) // 100):
         raise ImportFormatError(f"not a text file: binary data ({controls} control bytes in "
                                 f"the first {len(head)})", path=path)
@@ -187,16 +189,14 @@ def _decode_text(data: bytes, path: str, warnings: list[str]) -> str:
     if nul >= 0:
         raise ImportFormatError(f"not a text file: a 0 byte at offset {nul}", path=path,
                                 line=data.count(b"\n", 0, nul) + 1)
+
+
+def _line_text(raw: bytes, line_no: int, warnings: list[str]) -> str:
     try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        text = data.decode("latin-1")
-        bad_line = data.count(b"\n", 0, exc.start) + 1
-        warnings.append(f"not UTF-8 (byte 0x{data[exc.start]:02x} at line {bad_line}): read "
-                        "as Latin-1")
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    return text
+        return raw.decode("utf-8").rstrip("\r")
+    except UnicodeDecodeError:
+        warnings.append(f"line {line_no} is not UTF-8: read as Latin-1")
+        return raw.decode("latin-1").rstrip("\r")
 
 
 @dataclass(frozen=True)
@@ -218,20 +218,21 @@ class _Header:
     meta: dict[str, Any]
     meta_lines: dict[str, int]
     comments: list[str]
-    body_start: int  # offset of the first body character in the text
+    body_start: int  # byte offset of the first body line
 
 
-def _parse_header(text: str, path: str) -> _Header:
+def _parse_header(data: bytes, path: str, warnings: list[str]) -> _Header:
     meta: dict[str, Any] = {}
     meta_lines: dict[str, int] = {}
     comments: list[str] = []
-    pos, line_no = 0, 1
-    n = len(text)
+    pos = 3 if data.startswith(b"\xef\xbb\xbf") else 0
+    line_no = 1
+    n = len(data)
     while pos < n:
-        end = text.find("\n", pos)
+        end = data.find(b"\n", pos)
         if end < 0:
             end = n
-        line = text[pos:end]
+        line = _line_text(data[pos:end], line_no, warnings)
         stripped = line.strip()
         if stripped and not stripped.startswith("#"):
             break
@@ -244,12 +245,11 @@ def _parse_header(text: str, path: str) -> _Header:
                 comments.append(stripped.lstrip("#").strip())
         pos, line_no = end + 1, line_no + 1
     else:
-        if not text.strip():
-            raise ImportFormatError("empty file", path=path)
         raise ImportFormatError("no header line: the file holds only '#' comment lines",
                                 path=path)
     delimiter = next((d for d in (",", ";", "\t") if d in line), ",")
     names = [c.strip().strip("\"'").strip() for c in line.split(delimiter)]
+    names = [c.replace("\ufeff", "") for c in names]
     return _Header(line_no, delimiter, names, meta, meta_lines, comments, min(end + 1, n))
 
 
@@ -352,59 +352,75 @@ def _classify(header: _Header, path: str, warnings: list[str]) -> list[_Column]:
 # --------------------------------------------------------------------------- body layer
 
 class _Rows:
-    """Row index → file line, computed only when an error needs it."""
+    """Row index → file line (the C parser skips blank lines), computed when an error needs
+    it."""
 
-    def __init__(self, body: str, first_line: int) -> None:
-        self._body = body
+    def __init__(self, data: bytes, start: int, first_line: int) -> None:
+        self._data = data
+        self._start = start
         self._first = first_line
         self._lines: np.ndarray | None = None
         self._clean: bool | None = None
 
     def line(self, row: int) -> int:
         if self._clean is None:
-            self._clean = "\n\n" not in self._body and not self._body.startswith("\n")
+            d, k = self._data, self._start
+            self._clean = d.find(b"\n\n", k) < 0 and d.find(b"\n\r\n", k) < 0 and \
+                not d.startswith((b"\n", b"\r\n"), k)
         if self._clean:
             return self._first + row
         if self._lines is None:
-            b = np.frombuffer(self._body.encode("utf-8", "surrogateescape"), dtype=np.uint8)
-            nl = np.flatnonzero(b == 10)
+            u8 = np.frombuffer(self._data, dtype=np.uint8, offset=self._start)
+            nl = np.flatnonzero(u8 == 10)
             starts = np.concatenate([[0], nl + 1])
-            ends = np.concatenate([nl, [b.size]])
-            self._lines = self._first + np.flatnonzero(ends > starts)
+            ends = np.concatenate([nl, [u8.size]])
+            length = ends - starts
+            cr_only = (length == 1) & (u8[np.minimum(starts, u8.size - 1)] == 13)
+            self._lines = self._first + np.flatnonzero((length > 0) & ~cr_only)
         return int(self._lines[row])
 
 
-def _loadtxt(body: str, delimiter: str) -> FloatArray:
-    out: FloatArray = np.loadtxt(io.StringIO(body), delimiter=delimiter, comments=None,
-                                 dtype=np.float64, ndmin=2)
+def _loadtxt(data: bytes, start: int, delimiter: str) -> FloatArray:
+    # Bytes in (BytesIO shares the buffer, no copy), decoded by numpy chunk by chunk: a str or
+    # StringIO of a 100 MB body would cost 4 bytes per character. Latin-1 never fails; a
+    # non-ASCII byte is then a non-numeric cell.
+    f = io.BytesIO(data)
+    f.seek(start)
+    out: FloatArray = np.loadtxt(f, delimiter=delimiter, comments=None, dtype=np.float64,
+                                 ndmin=2, encoding="latin-1")
     return out
 
 
-def _repair(body: str, delimiter: str) -> str:
+def _repair(body: bytes, delimiter: str) -> bytes:
     """Empty cells → ``nan``; whitespace-only lines → empty (skipped). Line count is kept."""
-    d = re.escape(delimiter)
-    sp = "[ ]*" if delimiter == "\t" else "[ \t]*"
-    body = re.sub(rf"(?m)^{sp}$", "", body)
-    return re.sub(rf"(?m)^{sp}(?={d})|(?<={d}){sp}(?={d}|$)", "nan", body)
+    d = re.escape(delimiter.encode())
+    sp = b"[ ]*" if delimiter == "\t" else b"[ \t]*"
+    blank = b"[ \r]*" if delimiter == "\t" else b"[ \t\r]*"
+    body = re.sub(rb"(?m)^" + blank + rb"$", b"", body)
+    return re.sub(rb"(?m)^" + sp + rb"(?=" + d + rb")|(?<=" + d + rb")" + sp + rb"(?=" + d
+                  + rb"|\r?$)", b"nan", body)
 
 
-def _scan_error(body: str, header: _Header, path: str, start_row: int) -> ImportFormatError | None:
+def _scan_error(body: bytes, header: _Header, path: str, start_row: int
+                ) -> ImportFormatError | None:
     """The first malformed row at or after data row ``start_row`` (Python; error path only)."""
-    lines = body.split("\n")
+    text = body.decode("latin-1")
+    lines = text.split("\n")
     names, delim, n = header.names, header.delimiter, len(header.names)
-    last = max((i for i, s in enumerate(lines) if s), default=-1)
+    last = max((i for i, x in enumerate(lines) if x.strip("\r")), default=-1)
     row = -1
-    for i, text in enumerate(lines):
-        if not text:
+    for i, raw in enumerate(lines):
+        line = raw.rstrip("\r")
+        if not line:
             continue
         row += 1
         if row < start_row:
             continue
         line_no = header.line + 1 + i
-        cells = text.split(delim)
+        cells = line.split(delim)
         if len(cells) != n:
             hint = ""
-            if i == last and not body.endswith("\n") and len(cells) < n:
+            if i == last and not text.endswith("\n") and len(cells) < n:
                 hint = ": the last line is incomplete (the file looks truncated)"
             elif len(cells) > n and cells[-1].strip() in ("", "nan"):
                 hint = " (a trailing delimiter?)"
@@ -420,26 +436,28 @@ def _scan_error(body: str, header: _Header, path: str, start_row: int) -> Import
     return None
 
 
-def _parse_body(body: str, header: _Header, path: str) -> tuple[FloatArray, str]:
-    """All rows as floats (C parser); on failure the first bad row, named exactly.
+def _parse_body(data: bytes, header: _Header, path: str) -> tuple[FloatArray, bytes, int]:
+    """All rows as floats (C parser) and the bytes they came from (``data`` from the header's
+    ``body_start``, or a repaired copy from 0); on failure the first bad row, named exactly.
 
     Empty cells and whitespace-only lines are not errors but numpy refuses them: only when
     the first failure could be one of those is the body repaired and parsed again.
     """
+    start = header.body_start
     try:
-        return _loadtxt(body, header.delimiter), body
+        return _loadtxt(data, start, header.delimiter), data, start
     except ValueError as exc:
         m = re.search(r"could not convert string '(.*)' to", str(exc))
         if m is not None and m.group(1).strip():
-            raise _locate(body, header, path, exc) from exc
-    body = _repair(body, header.delimiter)
+            raise _locate(data[start:], header, path, exc) from exc
+    body = _repair(data[start:], header.delimiter)
     try:
-        return _loadtxt(body, header.delimiter), body
+        return _loadtxt(body, 0, header.delimiter), body, 0
     except ValueError as exc:
         raise _locate(body, header, path, exc) from exc
 
 
-def _locate(body: str, header: _Header, path: str, exc: ValueError) -> ImportFormatError:
+def _locate(body: bytes, header: _Header, path: str, exc: ValueError) -> ImportFormatError:
     """The precise error for numpy's failure: scan from the row it names, then from the top."""
     m = re.search(r"at row (\d+)", str(exc))
     hint = max(0, int(m.group(1)) - 2) if m else 0
@@ -527,27 +545,27 @@ def import_csv(data: bytes, *, filename: str = "<csv>", max_nan_run_s: float = M
     path = filename
     t_start = time.perf_counter()
     warnings: list[str] = []
-    if not data.strip():
+    if not data or data.isspace():
         raise ImportFormatError("empty file", path=path)
-    text = _decode_text(data, path, warnings)
-    header = _parse_header(text, path)
+    _check_text(data, path)
+    if b"\r" in data and b"\n" not in data:
+        data = data.replace(b"\r", b"\n")  # classic Mac line ends
+    header = _parse_header(data, path, warnings)
     version = header.meta.get("gaitdash-csv")
     if version is not None and version.strip() != str(CSV_FORMAT_VERSION):
         raise ImportFormatError(f"unknown gaitdash CSV version {version!r} (this gaitdash "
                                 f"reads {CSV_FORMAT_VERSION})", path=path,
                                 line=header.meta_lines["gaitdash-csv"])
     columns = _classify(header, path, warnings)
-    body = text[header.body_start:]
-    del text
-    if not body.strip():
+    if _NON_SPACE.search(data, header.body_start) is None:
         raise ImportFormatError("no data rows after the header (header only)", path=path,
                                 line=header.line)
-    if body.count("\n") > max_rows + 1:
+    if data.count(b"\n", header.body_start) > max_rows + 1:
         raise ImportFormatError(f"more than {max_rows} data rows (the import limit)", path=path)
     t_parse = time.perf_counter()
-    table, body = _parse_body(body, header, path)
+    table, body, start = _parse_body(data, header, path)
     t_parse = time.perf_counter() - t_parse
-    rows = _Rows(body, header.line + 1)
+    rows = _Rows(body, start, header.line + 1)
     n, width = table.shape
     if width != len(header.names):
         raise ImportFormatError(f"expected {len(header.names)} cells (as the header), found "
@@ -583,6 +601,11 @@ def import_csv(data: bytes, *, filename: str = "<csv>", max_nan_run_s: float = M
     by_module: dict[int, dict[str, list[_Column]]] = {}
     for c in columns:
         by_module.setdefault(c.module, {}).setdefault(c.channel.key, []).append(c)
+    used = [segments[m] for m in by_module]
+    if len(set(used)) != len(used):
+        clash = next(s for s in used if used.count(s) > 1)
+        raise ImportFormatError(f"two modules on segment {clash!r} (see the segments line)",
+                                path=path, line=header.meta_lines.get("segments"))
     modules: dict[str, ModuleSignals] = {}
     module_report: dict[str, Any] = {}
     for module, chans in sorted(by_module.items()):

@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import struct
 import zipfile
 import zlib
 from collections.abc import Mapping
@@ -115,7 +116,7 @@ def _read_member(z: zipfile.ZipFile, name: str, path: str) -> bytes:
     try:
         return z.read(name)
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError,
-            RuntimeError) as exc:
+            RuntimeError, ValueError, struct.error) as exc:  # shifted offsets: ValueError
         raise ImportFormatError(f"member {name!r} is corrupt ({exc})", path=path) from exc
 
 
@@ -158,10 +159,15 @@ def _module(entry: Any, npz: Any, path: str) -> tuple[str, ModuleSignals]:
                                                "channels")):
         raise ImportFormatError(f"{MANIFEST}: a module entry lacks key/segment/module/"
                                 "n_samples/channels", path=path)
-    key, seg, n = str(entry["key"]), str(entry["segment"]), entry["n_samples"]
+    key, seg, n, channels = entry["key"], entry["segment"], entry["n_samples"], \
+        entry["channels"]
+    if not (isinstance(key, str) and isinstance(seg, str) and isinstance(entry["module"], str)
+            and isinstance(n, int) and not isinstance(n, bool) and isinstance(channels, list)):
+        raise ImportFormatError(f"{MANIFEST}: a module entry has fields of the wrong type",
+                                path=path)
     kw: dict[str, Any] = {}
-    for name in entry["channels"]:
-        if name not in _CHANNELS:
+    for name in channels:
+        if not isinstance(name, str) or name not in _CHANNELS:
             raise ImportFormatError(f"{MANIFEST}: module {seg}: unknown channel {name!r}",
                                     path=path)
         member = f"{key}.{name}"
@@ -170,7 +176,8 @@ def _module(entry: Any, npz: Any, path: str) -> tuple[str, ModuleSignals]:
                                     path=path)
         try:
             a = npz[member]
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error,
+                struct.error) as exc:
             raise ImportFormatError(f"{RECORDING_MEMBER}: array {member!r} is unreadable "
                                     f"({exc})", path=path) from exc
         want = np.bool_ if name in _MASKS else np.float64
@@ -192,7 +199,7 @@ def import_session(data: bytes, *, filename: str = "<session>"
     path = filename
     try:
         z = zipfile.ZipFile(io.BytesIO(data))
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, struct.error) as exc:
         raise ImportFormatError(f"not a valid zip archive, corrupt or truncated ({exc})",
                                 path=path) from exc
     with z:
@@ -212,7 +219,7 @@ def import_session(data: bytes, *, filename: str = "<session>"
             blobs[str(name)] = blob
     try:
         npz = np.load(io.BytesIO(blobs[RECORDING_MEMBER]), allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, struct.error) as exc:
         raise ImportFormatError(f"{RECORDING_MEMBER} is not a readable npz ({exc})",
                                 path=path) from exc
     inner = sum(i.file_size for i in npz.zip.infolist()) if npz.zip is not None else 0

@@ -1,0 +1,209 @@
+"""Live capture: serial link → journal → streaming fusion → newest state for WebSockets.
+
+One capture at a time (one suit, one process). The serial link's raw capture file *is* the
+session's journal: append-only, unbuffered, fsync ≤ 1 s (``hardware/capture.py``), written
+before anything else sees the bytes. A consumer thread decodes frames, runs
+:class:`hardware.live.LiveFusion` and publishes the newest state with a tick counter; WebSocket
+handlers send the newest state at display rate, so a slow client skips ticks instead of
+building a backlog, and ingestion never waits for any client. Stop turns the journal into a
+stored session with the full batch analysis; a server killed mid-capture finds the session as
+``recording`` at start-up and recovers it, up to the last flushed byte, as ``interrupted``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.models import Artifact, Session, utcnow
+from hardware.live import LiveFusion
+from hardware.serial_link import SerialLink
+
+__all__ = ["JOURNAL_NAME", "LiveManager", "LiveSnapshot", "recover_journal"]
+
+log = logging.getLogger("gaitdash.live")
+JOURNAL_NAME = "live.cap"
+
+
+@dataclass(frozen=True)
+class LiveSnapshot:
+    """What a WebSocket sends: the newest fused state and the link's health."""
+
+    tick: int
+    session_id: str | None
+    time_s: float | None
+    sensors: dict[str, list[float]] = field(default_factory=dict)
+    segments: dict[str, list[float]] = field(default_factory=dict)
+    joints: dict[str, list[float]] = field(default_factory=dict)
+    link: dict[str, Any] = field(default_factory=dict)
+    frames: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"tick": self.tick, "session_id": self.session_id, "time_s": self.time_s,
+                "sensors": self.sensors, "segments": self.segments, "joints": self.joints,
+                "link": self.link, "frames": self.frames}
+
+
+def _floats(a: Any) -> list[float]:
+    return [float(x) if np.isfinite(x) else 0.0 for x in np.asarray(a).ravel()]
+
+
+class LiveManager:
+    """Start, stop and observe the one live capture of this process."""
+
+    def __init__(self, state: Any) -> None:
+        self.st = state
+        self._lock = threading.Lock()
+        self._link: SerialLink | None = None
+        self._fusion: LiveFusion | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._session_id: str | None = None
+        self._snapshot = LiveSnapshot(0, None, None)
+        self._frames = 0
+
+    @property
+    def active(self) -> bool:
+        return self._link is not None
+
+    @property
+    def snapshot(self) -> LiveSnapshot:
+        return self._snapshot
+
+    def start(self, port: str, mode: str, owner: str, subject_id: str | None = None) -> str:
+        with self._lock:
+            if self._link is not None:
+                raise RuntimeError(f"a live capture is running (session {self._session_id})")
+            with self.st.db.session() as s:
+                sess = Session(owner=owner, state="recording", source_format="live",
+                               source_filename=port, subject_id=subject_id,
+                               import_report={"xbee_mode": mode})
+                s.add(sess)
+                s.flush()
+                session_id = str(sess.id)
+            folder = self.st.store.root / session_id
+            folder.mkdir(parents=True, exist_ok=True)
+            link = SerialLink(port, mode=mode, capture_path=folder / JOURNAL_NAME)  # type: ignore[arg-type]
+            link.start()
+            self._link, self._session_id = link, session_id
+            self._fusion = LiveFusion()
+            self._frames = 0
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._consume, name="live-fusion",
+                                            daemon=True)
+            self._thread.start()
+            return session_id
+
+    def _consume(self) -> None:
+        assert self._link is not None and self._fusion is not None
+        tick = self._snapshot.tick
+        while not self._stop.is_set():
+            frames = self._link.read_frames(timeout=0.05)
+            if not frames:
+                continue
+            self._frames += sum(1 for f in frames if hasattr(f, "modules"))
+            try:
+                state = self._fusion.push(frames)
+            except Exception:  # a bad chunk must not end the capture; the journal has it
+                log.exception("live fusion failed on a chunk")
+                continue
+            stats = self._link.stats()
+            tick += 1
+            self._snapshot = LiveSnapshot(
+                tick=tick, session_id=self._session_id,
+                time_s=state.time_s if np.isfinite(state.time_s) else None,
+                sensors={k: _floats(v) for k, v in state.sensor_quat.items()},
+                segments={k: _floats(v) for k, v in state.segment_quat.items()},
+                joints={k: _floats(v) for k, v in state.joint_angles_deg.items()},
+                link={"state": stats.state, "frames_per_s": round(stats.frames_per_s, 1),
+                      "bytes_per_s": round(stats.bytes_per_s), "crc_errors": stats.crc_errors,
+                      "dropped_frames": stats.dropped_frames, "reconnects": stats.reconnects},
+                frames=self._frames)
+
+    def stop(self) -> str:
+        """Stop the link, turn the journal into a stored session and queue its analysis."""
+        with self._lock:
+            if self._link is None or self._session_id is None:
+                raise RuntimeError("no live capture is running")
+            self._stop.set()
+            if self._thread is not None:
+                self._thread.join(timeout=5)
+            self._link.stop()
+            session_id = self._session_id
+            self._link = self._fusion = self._thread = None
+            self._session_id = None
+        with self.st.db.session() as s:
+            sess = s.get(Session, session_id)
+            if sess is not None:
+                sess.state = "finalising"
+        finalise_journal(self.st, session_id, final_state=None)
+        return session_id
+
+
+def _journal(st: Any, session_id: str) -> Path:
+    return Path(st.store.root) / session_id / JOURNAL_NAME
+
+
+def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bool:
+    """Decode a session's journal into its recording artifact; analyse (``final_state`` None)
+    or just mark the session (e.g. ``"interrupted"``). False if the journal holds no data."""
+    from app.importers.capture_format import import_capture
+    from app.importers.session_format import export_session
+
+    path = _journal(st, session_id)
+    sidecar = path.with_name(path.name + ".json")
+    try:
+        recording = import_capture(path.read_bytes(), filename=path.name,
+                                   sidecar=sidecar.read_bytes() if sidecar.exists() else None)
+    except Exception as e:  # nothing decodable: keep the journal, say why
+        with st.db.session() as s:
+            sess = s.get(Session, session_id)
+            if sess is not None:
+                sess.state = final_state or "failed"
+                sess.error = f"live journal: {e}"
+        return False
+    blob = export_session(recording, {"session_id": session_id, "source": "live"})
+    stored = st.store.put_bytes(session_id, "recording.gaitdash.zip", blob)
+    with st.db.session() as s:
+        s.add(Artifact(session_id=session_id, kind="recording", relpath=stored.relpath,
+                       sha256=stored.sha256, size_bytes=stored.size_bytes))
+        s.add(Artifact(session_id=session_id, kind="upload",
+                       relpath=f"{session_id}/{JOURNAL_NAME}",
+                       sha256=_sha(path), size_bytes=path.stat().st_size))
+        sess = s.get(Session, session_id)
+        if sess is not None:
+            sess.device_config = recording.metadata.get("device_config")
+            if final_state is not None:
+                sess.state = final_state
+                sess.updated_at = utcnow()
+    if final_state is None:
+        st.jobs.submit(session_id)
+    return True
+
+
+def _sha(path: Path) -> str:
+    from app.storage import sha256_file
+
+    return sha256_file(path)
+
+
+def recover_journal(st: Any, session_id: str) -> bool:
+    """A capture the server did not live to stop: keep every flushed frame, ``interrupted``."""
+    if not _journal(st, session_id).exists():
+        return False
+    return finalise_journal(st, session_id, final_state="interrupted")
+
+
+def wait_for(cond: Any, timeout_s: float) -> bool:  # small helper for callers and tests
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return False

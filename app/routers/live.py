@@ -1,0 +1,104 @@
+"""Live capture: start/stop from a serial port or the emulator, status, and the WebSocket."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
+from pydantic import BaseModel
+from sqlalchemy import select
+
+from app.auth import CurrentPrincipal, current_principal
+from app.errors import ApiError
+from app.main import AppState, state_of
+from app.models import Subject
+
+router = APIRouter(prefix="/api/live", tags=["live"])
+State = Annotated[AppState, Depends(state_of)]
+
+
+class StartIn(BaseModel):
+    port: str | None = None
+    xbee_mode: str | None = None
+    subject_code: str | None = None
+
+
+def _manager(st: AppState) -> Any:
+    if st.live is None:
+        raise ApiError(503, "no_live", "live capture is not available")
+    return st.live
+
+
+@router.post("/start", status_code=201)
+def start_live(body: StartIn, st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    port = body.port or st.settings.serial_port
+    if not port:
+        raise ApiError(400, "no_port", "no serial port: give one, or start the server with "
+                       "--serial-port or --emulator")
+    subject_id = None
+    if body.subject_code:
+        with st.db.session() as s:
+            subj = s.scalar(select(Subject).where(Subject.code == body.subject_code))
+            if subj is None:
+                subj = Subject(code=body.subject_code)
+                s.add(subj)
+                s.flush()
+            subject_id = subj.id
+    try:
+        sid = _manager(st).start(port, body.xbee_mode or st.settings.xbee_mode, who.id,
+                                 subject_id)
+    except RuntimeError as e:
+        raise ApiError(409, "live_busy", str(e)) from e
+    except (OSError, ValueError) as e:
+        raise ApiError(400, "bad_port", f"cannot start on {port}: {e}") from e
+    return {"session_id": sid, "port": port}
+
+
+@router.post("/stop")
+def stop_live(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    try:
+        sid = _manager(st).stop()
+    except RuntimeError as e:
+        raise ApiError(409, "not_running", str(e)) from e
+    return {"session_id": sid}
+
+
+@router.get("/status")
+def live_status(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    m = _manager(st)
+    return {"active": m.active, **m.snapshot.to_json()}
+
+
+@router.websocket("/ws")
+async def live_ws(ws: WebSocket, display_hz: Annotated[float, Query(gt=0, le=60)] = 20.0
+                  ) -> None:
+    """The newest state once per display tick, one message in flight per client.
+
+    After each message the client acknowledges (any text frame). Only then is the next
+    display tick's *newest* state sent: a client that keeps up sees every ``display_tick``;
+    a slow one skips ticks and never works through a backlog (which TCP buffers would
+    otherwise hold). Ingestion never waits for any client.
+    """
+    who = current_principal()
+    st: AppState = ws.app.state.gaitdash
+    await ws.accept()
+    st.sockets.add(who, ws)
+    period = 1.0 / display_hz
+    origin = time.monotonic()
+    last_tick = -1
+    try:
+        while True:
+            tick = int((time.monotonic() - origin) / period)
+            if tick == last_tick:  # wait for the next display tick
+                await asyncio.sleep(origin + (tick + 1) * period - time.monotonic())
+                continue
+            snap = st.live.snapshot if st.live is not None else None
+            await ws.send_json({"display_tick": tick, **(snap.to_json() if snap else {})})
+            last_tick = tick
+            await ws.receive_text()  # the acknowledgement
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        st.sockets.remove(who, ws)

@@ -1,0 +1,93 @@
+"""Live capture end to end: emulator (a real pty) → server → two WebSocket clients, one slow;
+then SIGKILL mid-capture, restart, and the interrupted session holds every flushed frame."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import websockets
+from _server import ServerProcess
+
+from app.importers.session_format import import_session
+
+DISPLAY_HZ = 20
+
+
+async def _collect(url: str, seconds: float, pause_s: float) -> list[dict[str, Any]]:
+    got: list[dict[str, Any]] = []
+    async with websockets.connect(url) as ws:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            got.append(json.loads(await ws.recv()))
+            if pause_s:
+                await asyncio.sleep(pause_s)  # a client on a slow link or a busy tablet
+            await ws.send("ack")
+    return got
+
+
+async def _two_clients(base: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    url = f"{base}/api/live/ws?display_hz={DISPLAY_HZ}"
+    fast, slow = await asyncio.gather(_collect(url, 3.0, 0.0), _collect(url, 3.0, 0.4))
+    return fast, slow
+
+
+def test_live_capture_two_clients_then_kill_and_recover(tmp_path: Path) -> None:
+    srv = ServerProcess(tmp_path / "data", args=["--emulator"])
+    srv.start()
+    try:
+        with srv.client() as c:
+            r = c.post("/api/live/start", json={"subject_code": "LIVE-1"})
+            assert r.status_code == 201, r.text
+            sid = r.json()["session_id"]
+            assert c.post("/api/live/start", json={}).status_code == 409  # one at a time
+            fast, slow = asyncio.run(_two_clients(srv.ws_url))
+            # the fast client received every display tick, in order, no gaps
+            ticks = [m["display_tick"] for m in fast]
+            assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))
+            assert len(ticks) >= 0.8 * 3.0 * DISPLAY_HZ
+            # the slow one skipped ticks but always got the newest state, not a backlog
+            slow_ticks = [m["display_tick"] for m in slow]
+            assert len(slow_ticks) < len(ticks) / 2
+            assert all(b - a > 1 for a, b in itertools.pairwise(slow_ticks))
+            assert slow_ticks[-1] >= ticks[-1] - 2 * DISPLAY_HZ * 0.4
+            assert fast[-1]["frames"] > fast[0]["frames"]  # ingestion went on
+            assert fast[-1]["link"]["state"] == "open"
+            status = c.get("/api/live/status").json()
+            frames_before_kill = status["frames"]
+            assert c.get(f"/api/sessions/{sid}").json()["state"] == "recording"
+        srv.kill()  # SIGKILL mid-capture
+        journal = srv.data_dir / "artifacts" / sid / "live.cap"
+        assert journal.stat().st_size > 0
+        srv.start()
+        with srv.client() as c:
+            detail = c.get(f"/api/sessions/{sid}").json()
+            assert detail["state"] == "interrupted", detail
+            blob = c.get(f"/api/sessions/{sid}/export/session")
+            assert blob.status_code == 200
+            rec, _ = import_session(blob.content)
+            n = rec.modules["pelvis"].n_samples
+            assert n >= frames_before_kill  # every frame seen live is in the journal
+            raw = c.get(f"/api/sessions/{sid}/export/raw")
+            assert raw.status_code == 200 and len(raw.content) == journal.stat().st_size
+    finally:
+        srv.stop()
+
+
+def test_live_stop_makes_an_analysed_session(tmp_path: Path) -> None:
+    with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
+        sid = c.post("/api/live/start", json={}).json()["session_id"]
+        deadline = time.monotonic() + 10
+        while c.get("/api/live/status").json()["frames"] < 80 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert c.post("/api/live/stop").json()["session_id"] == sid
+        assert c.post("/api/live/stop").status_code == 409
+        from _server import wait_ready
+
+        detail = wait_ready(c, sid)
+        assert detail["state"] == "ready", detail
+        assert c.get(f"/api/sessions/{sid}/series", params={"kind": "euler"}).status_code == 200
