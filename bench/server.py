@@ -13,7 +13,8 @@ directory. Rows:
   frames, AT mode, 40 frames/s, a configuration frame every second) and the same recording as
   gaitdash CSV, each from the start of the POST until ``/api/sessions/{id}`` says ``ready``
   (polled every 20 ms); the median of ``--repeat`` uploads.
-* time-series latency: ``--clients`` threads, each with its own connection, request
+* time-series latency: one client on an idle server (the cost of a request), then
+  ``--clients`` threads, each with its own connection, request
   ``/series?kind=joints&max_points=2000`` of the analysed capture ``--requests`` times while
   uploads of the capture keep an import or an analysis running in the server.
 * live frame-in → WebSocket-out latency: :func:`live_latency_rows` (empty until live capture
@@ -173,14 +174,26 @@ def _percentile(values: Sequence[float], q: float) -> float:
     return xs[k]
 
 
+def serial_latency(url: str, session_id: str, n: int) -> list[float]:
+    """Latencies (ms) of ``n`` series requests one after another on an idle server: the cost
+    of one request, without queueing."""
+    path = SERIES_PATH.format(id=session_id)
+    out = []
+    with httpx.Client(base_url=url, timeout=30.0) as c:
+        c.get(path).raise_for_status()  # warm-up: imports, page cache
+        for _ in range(n):
+            t0 = time.perf_counter()
+            c.get(path).raise_for_status()
+            out.append((time.perf_counter() - t0) * 1000)
+    return out
+
+
 def series_latency(url: str, session_id: str, load_data: bytes, *, clients: int,
                    requests: int, budget_s: float = 60.0) -> tuple[list[float], int, int]:
     """Latencies (ms) of ``clients × requests`` series requests under an upload load; also how
     many ran entirely while an upload or analysis was in progress, and how many analyses the
     load finished meanwhile."""
     path = SERIES_PATH.format(id=session_id)
-    with httpx.Client(base_url=url, timeout=30.0) as c:  # warm-up: imports, page cache
-        c.get(path).raise_for_status()
     load = _Load(url, load_data)
     loader = threading.Thread(target=load.run, name="bench-load", daemon=True)
     spans: list[tuple[float, float]] = []
@@ -271,9 +284,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 statistics.median(r[1] for r in runs), "s", target))
                 rows.append(Row("  of which the POST (upload, import, store)",
                                 statistics.median(r[0] for r in runs), "s"))
+            idle = serial_latency(srv.url, ready_sid, 10 if args.quick else 20)
+            rows.append(Row("series joints/2000, 1 client, idle: median",
+                            statistics.median(idle), "ms"))
             lat, covered, finished = series_latency(srv.url, ready_sid, inputs.capture,
                                                     clients=args.clients, requests=n_requests)
-            label = f"series joints/2000, {args.clients} clients, under upload load"
+            label = f"series joints/2000, {args.clients} clients + uploads"
             rows.append(Row(f"{label}: median", statistics.median(lat), "ms",
                             TARGET_SERIES_MEDIAN_MS))
             rows.append(Row(f"{label}: p99", _percentile(lat, 99), "ms", TARGET_SERIES_P99_MS))

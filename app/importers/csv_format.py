@@ -504,10 +504,14 @@ def _config(header: _Header, path: str, warnings: list[str]) -> dict[str, Any]:
             out[name] = value.lower() in ("true", "1", "yes")
         else:
             try:
-                out[name] = float(value)
+                number = float(value)
             except ValueError:
                 raise ImportFormatError(f"{key}: expected a number, found {value!r}",
                                         path=path, line=line) from None
+            if not (math.isfinite(number) and number > 0):
+                raise ImportFormatError(f"{key}: expected a positive number, found {value!r}",
+                                        path=path, line=line)
+            out[name] = number
     return out
 
 
@@ -626,7 +630,8 @@ def import_csv(data: bytes, *, filename: str = "<csv>", max_nan_run_s: float = M
             if chan.kind in ("gyro", "acc"):
                 _check_nan_runs(bad, arr, cols, t, median_dt, max_nan_run_s, rows, path)
             if key == "quat":
-                norm = np.linalg.norm(arr, axis=1)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    norm = np.linalg.norm(arr, axis=1)
                 ok = np.isfinite(norm) & (np.abs(norm - 1.0) < 0.1)
                 arr = np.where(ok[:, None], arr / np.where(ok, norm, 1.0)[:, None], np.nan)
                 bad = ~ok
