@@ -68,6 +68,6 @@ def store_session(st: Any, recording: Recording, *, owner: str, source_format: s
 
 
 def import_error_detail(e: ImportFormatError) -> dict[str, Any]:
-    return {k: getattr(e, k) for k in ("file", "line", "column") if getattr(e, k, None)
-            is not None}
+    """Where the file is wrong (file, line, column), for the client to point at."""
+    return {k: v for k, v in e.to_dict().items() if v is not None}
 

@@ -107,6 +107,12 @@ def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
         raise ImportFormatError("no files", path=label)
     if len(paths) > MAX_XSENS_FILES:
         raise ImportFormatError(f"{len(paths)} files, more than {MAX_XSENS_FILES}", path=label)
+    if mapping is not None and not (isinstance(mapping, Mapping) and all(
+            isinstance(k, str) and isinstance(v, str) for k, v in mapping.items())):
+        raise ImportFormatError("mapping must map device ids to segment names (strings)",
+                                path=label)
+    if segment is not None and not isinstance(segment, str):
+        raise ImportFormatError("segment must be a segment name", path=label)
     safe = _safe_names(names)
     warnings: list[str] = []
     xml_mapping: dict[str, str] = {}

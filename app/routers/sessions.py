@@ -137,11 +137,18 @@ def _mapping(text: str | None) -> dict[str, str] | None:
 
 def _import(form: Any, fmt: str, options: dict[str, Any],
             mapping: dict[str, str] | None) -> Any:
-    from app.importers.registry import import_file, import_xsens_files
+    from app.importers.registry import import_file, import_files, import_xsens_files
 
-    if len(form.files) > 1 or fmt == "xsens":
+    if fmt == "xsens":
         return import_xsens_files([f.path for f in form.files],
                                   [f.filename for f in form.files], mapping, options=options)
+    if len(form.files) > 1:  # a capture with its sidecar, or an Xsens set
+        if mapping:
+            return import_xsens_files([f.path for f in form.files],
+                                      [f.filename for f in form.files], mapping,
+                                      options=options)
+        return import_files([f.path for f in form.files], [f.filename for f in form.files],
+                            fmt=None if fmt == "auto" else fmt, options=options)
     f = form.files[0]
     return import_file(f.path, filename=f.filename, fmt=None if fmt == "auto" else fmt,
                        options=options)
