@@ -142,11 +142,9 @@ def _import(form: Any, fmt: str, options: dict[str, Any],
     if fmt == "xsens":
         return import_xsens_files([f.path for f in form.files],
                                   [f.filename for f in form.files], mapping, options=options)
+    if mapping:
+        options = {**options, "mapping": mapping}
     if len(form.files) > 1:  # a capture with its sidecar, or an Xsens set
-        if mapping:
-            return import_xsens_files([f.path for f in form.files],
-                                      [f.filename for f in form.files], mapping,
-                                      options=options)
         return import_files([f.path for f in form.files], [f.filename for f in form.files],
                             fmt=None if fmt == "auto" else fmt, options=options)
     f = form.files[0]
