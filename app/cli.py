@@ -115,6 +115,50 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _data(args: argparse.Namespace) -> int:
+    """Backup, restore, subject export and erasure (``app.backup``); the server must be
+    stopped."""
+    from pathlib import Path
+
+    from app.backup import (
+        BackupError,
+        backup,
+        erase_subject,
+        export_subject,
+        plan_erasure,
+        restore,
+    )
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from app.settings import Settings
+
+    prog = f"gaitdash data {args.data_command}"
+    try:
+        settings = Settings.from_env(data_dir=args.data_dir, database_url=args.database_url)
+    except ValueError as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 2
+    try:
+        if args.data_command == "backup":
+            print(backup(settings, Path(args.out), skip_corrupt=args.skip_corrupt).summary())
+        elif args.data_command == "restore":
+            print(restore(Path(args.archive), settings, force=args.force).summary(settings))
+        elif args.data_command == "export-subject":
+            print(export_subject(settings, args.code, Path(args.out)).summary())
+        elif args.data_command == "erase-subject":
+            plan = erase_subject(settings, args.code) if args.yes \
+                else plan_erasure(settings, args.code)
+            print(plan.describe())
+            return 1 if plan.leftovers else 0
+    except BackupError as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 1
+    except SQLAlchemyError as e:
+        print(f"{prog}: database error: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitdash", description=__doc__)
     sub = p.add_subparsers(dest="command")
@@ -164,6 +208,36 @@ def build_parser() -> argparse.ArgumentParser:
                           "live source")
     srv.add_argument("--log-level", default="info")
     srv.set_defaults(func=_serve)
+
+    data = sub.add_parser("data", help="backup, restore, export or erase one subject "
+                          "(stop the server first)",
+                          description="Work on the data directory and database directly: "
+                          "stop the server first (nothing locks them).")
+    where = argparse.ArgumentParser(add_help=False)
+    where.add_argument("--data-dir", default=None, help="GAITDASH_DATA_DIR")
+    where.add_argument("--database-url", default=None,
+                       help="DATABASE_URL; default SQLite in the data directory")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+    bk = dsub.add_parser("backup", parents=[where], help="rows as JSON + artifacts + a "
+                         "manifest of sha256 checksums, in a tar (.tar.gz: compressed)")
+    bk.add_argument("out", metavar="OUT.tar")
+    bk.add_argument("--skip-corrupt", action="store_true",
+                    help="leave out artifacts that fail their checksum (listed) instead of "
+                         "refusing")
+    rs = dsub.add_parser("restore", parents=[where], help="into an empty data directory and "
+                         "database, after checking every checksum")
+    rs.add_argument("archive", metavar="IN.tar")
+    rs.add_argument("--force", action="store_true", help="replace a non-empty target")
+    ex = dsub.add_parser("export-subject", parents=[where],
+                         help="everything of one subject in a ZIP (data-access request)")
+    ex.add_argument("code")
+    ex.add_argument("out", metavar="OUT.zip")
+    er = dsub.add_parser("erase-subject", parents=[where],
+                         help="delete a subject with their sessions, rows and files")
+    er.add_argument("code")
+    er.add_argument("--yes", action="store_true",
+                    help="really erase (without it: print what would be removed)")
+    data.set_defaults(func=_data)
     return p
 
 

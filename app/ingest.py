@@ -71,3 +71,19 @@ def import_error_detail(e: ImportFormatError) -> dict[str, Any]:
     """Where the file is wrong (file, line, column), for the client to point at."""
     return {k: v for k, v in e.to_dict().items() if v is not None}
 
+
+
+def run_import(paths: list[str], names: list[str], fmt: str, options: dict[str, Any],
+               mapping: dict[str, str] | None) -> Any:
+    """Import uploaded files (runs in the import process pool: arguments are plain data)."""
+    from app.importers.registry import import_file, import_files, import_xsens_files
+
+    ps = [Path(p) for p in paths]
+    if fmt == "xsens":
+        return import_xsens_files(ps, names, mapping, options=options)
+    if mapping:
+        options = {**options, "mapping": mapping}
+    if len(ps) > 1:  # a capture with its sidecar, or an Xsens set
+        return import_files(ps, names, fmt=None if fmt == "auto" else fmt, options=options)
+    return import_file(ps[0], filename=names[0], fmt=None if fmt == "auto" else fmt,
+                       options=options)

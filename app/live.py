@@ -43,11 +43,12 @@ class LiveSnapshot:
     joints: dict[str, list[float]] = field(default_factory=dict)
     link: dict[str, Any] = field(default_factory=dict)
     frames: int = 0
+    last_seq: int | None = None  # raw u16 sequence number of the newest frame fused
 
     def to_json(self) -> dict[str, Any]:
         return {"tick": self.tick, "session_id": self.session_id, "time_s": self.time_s,
                 "sensors": self.sensors, "segments": self.segments, "joints": self.joints,
-                "link": self.link, "frames": self.frames}
+                "link": self.link, "frames": self.frames, "last_seq": self.last_seq}
 
 
 def _floats(a: Any) -> list[float]:
@@ -107,7 +108,8 @@ class LiveManager:
             frames = self._link.read_frames(timeout=0.05)
             if not frames:
                 continue
-            self._frames += sum(1 for f in frames if hasattr(f, "modules"))
+            data = [f for f in frames if hasattr(f, "modules")]
+            self._frames += len(data)
             try:
                 state = self._fusion.push(frames)
             except Exception:  # a bad chunk must not end the capture; the journal has it
@@ -124,7 +126,7 @@ class LiveManager:
                 link={"state": stats.state, "frames_per_s": round(stats.frames_per_s, 1),
                       "bytes_per_s": round(stats.bytes_per_s), "crc_errors": stats.crc_errors,
                       "dropped_frames": stats.dropped_frames, "reconnects": stats.reconnects},
-                frames=self._frames)
+                frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq)
 
     def stop(self) -> str:
         """Stop the link, turn the journal into a stored session and queue its analysis."""

@@ -8,7 +8,9 @@ threads, never on the event loop.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 from collections.abc import AsyncIterator
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -39,6 +41,7 @@ class AppState:
     sockets: WebSocketRegistry
     live: Any = None
     emulator: Any = None
+    import_pool: Any = None
 
 
 def state_of(request: Request) -> AppState:
@@ -74,6 +77,8 @@ def create_app(settings: Settings) -> FastAPI:
         for session_id in recovered.pop("interrupted_ids"):
             recover_journal(st, session_id)
         st.live = LiveManager(st)
+        st.import_pool = ProcessPoolExecutor(max_workers=1,
+                                             mp_context=multiprocessing.get_context("spawn"))
         if settings.extra.get("emulator"):
             from hardware.emulator import Emulator
 
@@ -101,6 +106,7 @@ def create_app(settings: Settings) -> FastAPI:
             if st.emulator is not None:
                 st.emulator.stop()
             jobs.shutdown()
+            st.import_pool.shutdown(wait=False, cancel_futures=True)
             db.dispose()
 
     app = FastAPI(title="gaitdash", version="0.1.0", lifespan=lifespan,

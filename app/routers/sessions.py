@@ -16,7 +16,7 @@ from app.analysis_store import load_npz
 from app.auth import CurrentPrincipal
 from app.errors import ApiError, ErrorBody
 from app.importers import ImportFormatError
-from app.ingest import import_error_detail, store_session
+from app.ingest import import_error_detail, run_import, store_session
 from app.main import AppState, state_of
 from app.models import Job, Session, Subject
 from app.upload import read_multipart
@@ -105,7 +105,10 @@ async def upload_session(request: Request, st: State, who: CurrentPrincipal) -> 
         options = {"xbee_mode": form.fields.get("xbee_mode")} if form.fields.get("xbee_mode") \
             else {}
         mapping = _mapping(form.fields.get("mapping"))
-        result = await asyncio.to_thread(_import, form, fmt, options, mapping)
+        # parsing is Python-heavy: a separate process keeps the GIL free for the live link
+        result = await asyncio.get_running_loop().run_in_executor(
+            st.import_pool, run_import, [str(f.path) for f in form.files],
+            [f.filename for f in form.files], fmt, options, mapping)
         raw = form.files[0].path if len(form.files) == 1 else None
         session_id = await asyncio.to_thread(
             store_session, st, result.recording, owner=who.id, source_format=result.format,
@@ -133,23 +136,6 @@ def _mapping(text: str | None) -> dict[str, str] | None:
                                               for k, v in value.items()):
         raise ApiError(400, "bad_mapping", "mapping must be a JSON object of strings")
     return value
-
-
-def _import(form: Any, fmt: str, options: dict[str, Any],
-            mapping: dict[str, str] | None) -> Any:
-    from app.importers.registry import import_file, import_files, import_xsens_files
-
-    if fmt == "xsens":
-        return import_xsens_files([f.path for f in form.files],
-                                  [f.filename for f in form.files], mapping, options=options)
-    if mapping:
-        options = {**options, "mapping": mapping}
-    if len(form.files) > 1:  # a capture with its sidecar, or an Xsens set
-        return import_files([f.path for f in form.files], [f.filename for f in form.files],
-                            fmt=None if fmt == "auto" else fmt, options=options)
-    f = form.files[0]
-    return import_file(f.path, filename=f.filename, fmt=None if fmt == "auto" else fmt,
-                       options=options)
 
 
 @router.get("", responses=ERRORS)
