@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,8 @@ class LiveManager:
         self._session_id: str | None = None
         self._snapshot = LiveSnapshot(0, None, None)
         self._frames = 0
+        self._recent: deque[Any] = deque(maxlen=256)  # ≈ 6 s at 40 Hz, for the check
+        self._config: Any = None
 
     @property
     def active(self) -> bool:
@@ -110,6 +113,9 @@ class LiveManager:
                 continue
             data = [f for f in frames if hasattr(f, "modules")]
             self._frames += len(data)
+            self._recent.extend(data)
+            self._config = next((f.config for f in frames if hasattr(f, "config")),
+                                self._config)
             try:
                 state = self._fusion.push(frames)
             except Exception:  # a bad chunk must not end the capture; the journal has it
@@ -127,6 +133,53 @@ class LiveManager:
                       "bytes_per_s": round(stats.bytes_per_s), "crc_errors": stats.crc_errors,
                       "dropped_frames": stats.dropped_frames, "reconnects": stats.reconnects},
                 frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq)
+
+    def check(self, seconds: float = 2.0) -> dict[str, Any]:
+        """The pre-recording check over the last ``seconds``: which modules stream, the
+        link's health, and per module stillness, gravity magnitude and field norm."""
+        if self._link is None:
+            raise RuntimeError("no live capture is running")
+        stats = self._link.stats()
+        frames = list(self._recent)
+        out: dict[str, Any] = {"link": {"state": stats.state,
+                                        "frames_per_s": round(stats.frames_per_s, 1),
+                                        "crc_errors": stats.crc_errors,
+                                        "dropped_frames": stats.dropped_frames},
+                               "modules": {}, "ready": False}
+        if self._config is None or len(frames) < 4:
+            out["problems"] = ["no data yet"]
+            return out
+        from hardware.decoded import frames_to_recording
+
+        t_end = frames[-1].timestamp_us
+        recent = [f for f in frames if (t_end - f.timestamp_us) % (1 << 32) <= seconds * 1e6]
+        rec = frames_to_recording(recent, self._config)
+        problems: list[str] = []
+        for seg, sig in rec.modules.items():
+            acc = sig.specific_force()
+            gyr = sig.gyro_rates()
+            assert acc is not None and gyr is not None
+            g = float(np.nanmean(np.linalg.norm(acc, axis=1)))
+            motion = float(np.nanmax(np.linalg.norm(gyr - np.nanmean(gyr, axis=0), axis=1)))
+            still = motion < 0.1
+            fresh = sig.mag_valid
+            mag = None if sig.mag is None or fresh is None or not np.any(fresh) else \
+                float(np.nanmedian(np.linalg.norm(sig.mag[fresh], axis=1)))
+            out["modules"][seg] = {"module": sig.module,
+                                   "present": float(np.mean(sig.gyr_valid))
+                                   if sig.gyr_valid is not None else 1.0,
+                                   "gravity_m_s2": round(g, 3), "still": still,
+                                   "max_rotation_rad_s": round(motion, 3),
+                                   "field_norm_uT": None if mag is None else round(mag, 2)}
+            if abs(g - 9.81) > 0.5:
+                problems.append(f"{sig.module} ({seg}): |acc| {g:.2f} m/s² is not gravity")
+            if not still:
+                problems.append(f"{sig.module} ({seg}) is moving: stand still")
+        missing = {f"M{i + 1}" for i in range(7)} - {s.module for s in rec.modules.values()}
+        problems += [f"{m} is not streaming" for m in sorted(missing)]
+        out["problems"] = problems
+        out["ready"] = not problems and stats.state == "open"
+        return out
 
     def stop(self) -> str:
         """Stop the link, turn the journal into a stored session and queue its analysis."""

@@ -84,7 +84,13 @@ def test_live_stop_makes_an_analysed_session(tmp_path: Path) -> None:
         deadline = time.monotonic() + 10
         while c.get("/api/live/status").json()["frames"] < 80 and time.monotonic() < deadline:
             time.sleep(0.1)
+        check = c.get("/api/live/check").json()
+        assert set(check["modules"]) == {"pelvis", "left_thigh", "left_shank", "left_foot",
+                                         "right_thigh", "right_shank", "right_foot"}
+        assert all(abs(m["gravity_m_s2"] - 9.81) < 3 for m in check["modules"].values())
+        assert check["link"]["state"] == "open" and isinstance(check["problems"], list)
         assert c.post("/api/live/stop").json()["session_id"] == sid
+        assert c.get("/api/live/check").status_code == 409
         assert c.post("/api/live/stop").status_code == 409
         from _server import wait_ready
 

@@ -65,6 +65,15 @@ def stop_live(st: State, who: CurrentPrincipal) -> dict[str, Any]:
     return {"session_id": sid}
 
 
+@router.get("/check")
+def live_check(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    """Pre-recording check: modules streaming, link quality, stillness and gravity."""
+    try:
+        return dict(_manager(st).check())
+    except RuntimeError as e:
+        raise ApiError(409, "not_running", str(e)) from e
+
+
 @router.get("/status")
 def live_status(st: State, who: CurrentPrincipal) -> dict[str, Any]:
     m = _manager(st)
