@@ -19,6 +19,7 @@ application reads both as ``None``).
 from __future__ import annotations
 
 import base64
+import gzip
 import hashlib
 import json
 import os
@@ -26,6 +27,7 @@ import shutil
 import tarfile
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -69,6 +71,10 @@ FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 _VERSION_TABLE = "alembic_version"
 _CHUNK = 1 << 20
+#: What reading a truncated or garbled archive raises.
+_DAMAGE: tuple[type[Exception], ...] = (tarfile.TarError, EOFError, zlib.error,
+                                         gzip.BadGzipFile)
+_MANIFEST_ERRORS: tuple[type[Exception], ...] = (KeyError, AssertionError, ValueError, *_DAMAGE)
 
 
 class BackupError(Exception):
@@ -165,10 +171,10 @@ def _existing(settings: Settings) -> Database:
     from sqlalchemy.engine import make_url
 
     url = make_url(settings.database_url)
-    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
-        if not Path(url.database).is_file():
-            raise BackupError(f"no database at {url.database} (wrong --data-dir or "
-                              "--database-url?)")
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:") \
+            and not Path(url.database).is_file():
+        raise BackupError(f"no database at {url.database} (wrong --data-dir or "
+                          "--database-url?)")
     return Database(settings.database_url)
 
 
@@ -423,9 +429,9 @@ def _read_manifest(tar: tarfile.TarFile, path: Path) -> dict[str, Any]:
         f = tar.extractfile(member)
         assert f is not None
         manifest: dict[str, Any] = json.loads(f.read())
-    except (KeyError, AssertionError, ValueError) as e:
-        raise BackupError(f"{path} is not a gaitdash backup (no readable {MANIFEST}): {e}") \
-            from e
+    except _MANIFEST_ERRORS as e:
+        raise BackupError(f"{path}: no readable {MANIFEST}: not a gaitdash backup, or a "
+                          f"truncated one ({e}); nothing was restored") from e
     if manifest.get("format") != BACKUP_FORMAT:
         raise BackupError(f"{path} is not a gaitdash backup (format "
                           f"{manifest.get('format')!r})")
@@ -566,7 +572,11 @@ def restore(archive: Path, settings: Settings, *, force: bool = False) -> Restor
                                   "--force to replace its contents")
             staging = Path(tempfile.mkdtemp(prefix=".restore-", dir=settings.data_dir))
             try:
-                dumps, total = _unpack(tar, manifest, staging, archive)
+                try:
+                    dumps, total = _unpack(tar, manifest, staging, archive)
+                except _DAMAGE as e:
+                    raise BackupError(f"{archive} is damaged ({e}); nothing was restored") \
+                        from e
                 counts = _load(db, dumps, staging, settings.artifact_dir, force=force)
             finally:
                 shutil.rmtree(staging, ignore_errors=True)
@@ -743,7 +753,7 @@ class ErasurePlan:
     code: str
     rows: dict[str, dict[str, Any]]
     folders: list[Path]
-    files: int
+    files: list[Path]
     file_bytes: int
     done: bool = False
     leftovers: list[Path] = field(default_factory=list)
@@ -757,7 +767,7 @@ class ErasurePlan:
     def describe(self) -> str:
         verb = "removed" if self.done else "would remove"
         counts = ", ".join(f"{len(d['rows'])} {t}" for t, d in self.rows.items())
-        lines = [f"{verb} subject {self.code}: {counts}; {self.files} files "
+        lines = [f"{verb} subject {self.code}: {counts}; {len(self.files)} files "
                  f"({self.file_bytes / 1e6:.1f} MB) in {len(self.folders)} session folders"]
         for s in self.sessions():
             lines.append(f"  session {s['id']}  {s['recorded_at']}  {s['state']:<11} "
@@ -775,8 +785,10 @@ def _plan(conn: Connection, settings: Settings, code: str) -> tuple[list[Table],
     sessions = rows.get("sessions", {"columns": ["id"], "rows": []})
     i = sessions["columns"].index("id")
     folders = [settings.artifact_dir / _safe_relpath(r[i]) for r in sessions["rows"]]
-    files = [p for f in folders if f.is_dir() for p in f.rglob("*") if p.is_file()]
-    return tables, ErasurePlan(code, rows, folders, len(files),
+    files = {p for f in folders if f.is_dir() for p in f.rglob("*") if p.is_file()}
+    artifacts = [settings.artifact_dir / _safe_relpath(a.relpath) for a in _artifact_refs(rows)]
+    files |= {p for p in artifacts if p.is_file()}  # wherever a row says they are
+    return tables, ErasurePlan(code, rows, folders, sorted(files),
                                sum(p.stat().st_size for p in files))
 
 
@@ -824,7 +836,8 @@ def erase_subject(settings: Settings, code: str) -> ErasurePlan:
         db.dispose()
     for folder in plan.folders:
         shutil.rmtree(folder, ignore_errors=True)
-        if folder.exists():
-            plan.leftovers.append(folder)
+    for path in plan.files:
+        path.unlink(missing_ok=True)
+    plan.leftovers = [p for p in [*plan.folders, *plan.files] if p.exists()]
     plan.done = True
     return plan

@@ -120,6 +120,8 @@ def _data(args: argparse.Namespace) -> int:
     stopped."""
     from pathlib import Path
 
+    from sqlalchemy.exc import SQLAlchemyError
+
     from app.backup import (
         BackupError,
         backup,
@@ -128,8 +130,6 @@ def _data(args: argparse.Namespace) -> int:
         plan_erasure,
         restore,
     )
-    from sqlalchemy.exc import SQLAlchemyError
-
     from app.settings import Settings
 
     prog = f"gaitdash data {args.data_command}"

@@ -18,9 +18,9 @@ import numpy as np
 import websockets
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from _server import ServerProcess  # noqa: E402
+from _server import ServerProcess
 
-from hardware.emulator import Emulator  # noqa: E402
+from hardware.emulator import Emulator
 
 __all__ = ["live_latency"]
 
@@ -75,3 +75,39 @@ def live_latency(tmp: Path, *, seconds: float = 5.0, display_hz: float = 60.0,
     return {"n": int(arr.size), "median_ms": float(np.median(arr)) if arr.size else None,
             "p99_ms": float(np.percentile(arr, 99)) if arr.size else None,
             "display_hz": display_hz}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bench.live_ws``: idle, and while a ten-minute RAW upload is analysed."""
+    import argparse
+    import itertools
+    import tempfile
+
+    from fusion import synthetic
+    from hardware.device import default_config, device_stream
+    from hardware.frames import FrameType
+    from hardware.protocol import encode_frame
+
+    p = argparse.ArgumentParser(prog="python -m bench.live_ws", description=__doc__)
+    p.add_argument("--seconds", type=float, default=8.0)
+    p.add_argument("--display-hz", type=float, default=60.0)
+    p.add_argument("--upload-minutes", type=float, default=10.0)
+    args = p.parse_args(argv)
+    rec = synthetic.walk(0, "clean").recording
+    cfg = default_config("at", stream_type=FrameType.RAW)
+    n = int(args.upload_minutes * 60 * 200)
+    upload = b"".join(encode_frame(f) for f in itertools.islice(device_stream(rec, cfg), n))
+    print(f"live frame-in → WebSocket-out latency, display ticks {args.display_hz:g} Hz, "
+          f"AT mode 40 frames/s; load: a {len(upload) / 1e6:.1f} MB RAW upload analysed")
+    print(f"{'condition':<34} {'n':>5} {'median ms':>10} {'p99 ms':>8}  target p99 < 50 ms")
+    for label, load in (("idle", None), ("while an upload is analysed", upload)):
+        with tempfile.TemporaryDirectory() as tmp:
+            r = live_latency(Path(tmp), seconds=args.seconds, display_hz=args.display_hz,
+                             upload=load)
+        ok = "✓" if r["p99_ms"] is not None and r["p99_ms"] < 50 else "✗"
+        print(f"{label:<34} {r['n']:>5} {r['median_ms']:>10.1f} {r['p99_ms']:>8.1f}  {ok}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

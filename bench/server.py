@@ -12,13 +12,14 @@ directory. Rows:
 * upload → analysed: a seven-module recording in the binary capture format (the device's LIVE
   frames, AT mode, 40 frames/s, a configuration frame every second) and the same recording as
   gaitdash CSV, each from the start of the POST until ``/api/sessions/{id}`` says ``ready``
-  (polled every 20 ms); the median of ``--repeat`` uploads.
+  (polled every 20 ms); the median of ``--repeat`` uploads after a first, cold one (which
+  also starts the import processes) shown on its own.
 * time-series latency: one client on an idle server (the cost of a request), then
   ``--clients`` threads, each with its own connection, request
   ``/series?kind=joints&max_points=2000`` of the analysed capture ``--requests`` times while
   uploads of the capture keep an import or an analysis running in the server.
-* live frame-in → WebSocket-out latency: :func:`live_latency_rows` (empty until live capture
-  exists).
+
+Live frame-in → WebSocket-out latency is measured by ``bench/live_ws.py``.
 """
 
 from __future__ import annotations
@@ -65,12 +66,12 @@ class Row:
         return None if self.target is None else self.value < self.target
 
     def render(self) -> str:
-        value = f"{self.value:.2f} {self.unit}" if self.unit == "s" else \
-            f"{self.value:.1f} {self.unit}"
+        number = f"{self.value:.2f}" if self.unit == "s" else f"{self.value:.1f}"
+        value = f"{number:>7} {self.unit:<2}"
         if self.target is None:
-            return f"{self.label:<52} {value:>10}"
+            return f"{self.label:<50} {value}".rstrip()
         target = f"< {self.target:g} {self.unit}"
-        return f"{self.label:<52} {value:>10}   {target:<10} {'✓' if self.ok else '✗'}"
+        return f"{self.label:<50} {value}   {target:<9} {'✓' if self.ok else '✗'}"
 
 
 @dataclass(frozen=True)
@@ -234,12 +235,6 @@ def series_latency(url: str, session_id: str, load_data: bytes, *, clients: int,
     return [(b - a) * 1000 for a, b in spans], covered, len(load.windows)
 
 
-def live_latency_rows() -> list[Row]:
-    """Live frame-in → WebSocket-out latency: the slot for the lead's live capture bench."""
-    print("live latency: see bench.server once live capture exists")
-    return []
-
-
 def _mb(n: int) -> str:
     return f"{n / 1e6:.1f} MB"
 
@@ -248,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.server", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true",
-                   help="one-minute recording, 5 requests per client, one upload each")
+                   help="one-minute recording, 5 requests per client, one measured upload each")
     p.add_argument("--minutes", type=float, default=None, help="recording length (default 10)")
     p.add_argument("--clients", type=int, default=10)
     p.add_argument("--requests", type=int, default=None, help="per client (default 30)")
@@ -273,13 +268,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{FRAME_RATE_HZ:g} frames/s ({inputs.data_frames} data + "
                   f"{inputs.config_frames} configuration frames; made in {t_made:.1f} s)")
             print(f"files: capture {_mb(len(inputs.capture))}, CSV {_mb(len(inputs.csv))}; "
-                  f"median of {repeat} upload(s) each, polled every {POLL_S * 1000:g} ms\n")
-            ready_sid = ""
+                  f"median of {repeat} upload(s) each after a cold one, polled every "
+                  f"{POLL_S * 1000:g} ms\n")
+            # The first upload after start also starts the import pool's processes.
+            _, cold, ready_sid = upload_to_analysed(c, "walk.cap", inputs.capture)
+            rows.append(Row("first upload after start, binary capture (cold)", cold, "s"))
             for fmt, name, data, target in (
                     ("binary capture", "walk.cap", inputs.capture, TARGET_CAPTURE_S),
                     ("CSV", "walk.csv", inputs.csv, None)):
                 runs = [upload_to_analysed(c, name, data) for _ in range(repeat)]
-                ready_sid = ready_sid or runs[0][2]
                 rows.append(Row(f"upload → analysed, {fmt} ({_mb(len(data))})",
                                 statistics.median(r[1] for r in runs), "s", target))
                 rows.append(Row("  of which the POST (upload, import, store)",
@@ -293,9 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             rows.append(Row(f"{label}: median", statistics.median(lat), "ms",
                             TARGET_SERIES_MEDIAN_MS))
             rows.append(Row(f"{label}: p99", _percentile(lat, 99), "ms", TARGET_SERIES_P99_MS))
-            rows.extend(live_latency_rows())
-    print(f"{'measure':<52} {'value':>10}   {'target':<10}")
-    print("-" * 78)
+    print(f"{'measure':<50} {'value':>10}   {'target'}")
+    print("-" * 76)
     for row in rows:
         print(row.render())
     print(f"\nseries: {len(lat)} requests ({args.clients} × {n_requests}), {covered} of them "

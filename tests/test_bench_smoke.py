@@ -236,3 +236,13 @@ def test_live_main(capsys: pytest.CaptureFixture[str]) -> None:
     assert live.main(["--repeat", "1"]) == 0
     out = capsys.readouterr().out
     assert "LiveFusion, one frame per push" in out and "real time" in out
+
+
+def test_server_main_quick(capsys: pytest.CaptureFixture[str]) -> None:
+    from bench import server
+
+    assert server.main(["--quick", "--requests", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "upload → analysed, binary capture" in out and "upload → analysed, CSV" in out
+    assert "10 clients + uploads: median" in out and "p99" in out
+    assert "20 requests (10 × 2)" in out

@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import json
 from datetime import datetime
+from functools import lru_cache
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request
@@ -12,7 +14,7 @@ from fastapi.responses import FileResponse, PlainTextResponse, Response
 from pydantic import BaseModel
 from sqlalchemy import select
 
-from app.analysis_store import load_npz
+from app.analysis_store import StoredAnalysis, load_npz
 from app.auth import CurrentPrincipal
 from app.errors import ApiError, ErrorBody
 from app.importers import ImportFormatError
@@ -176,6 +178,33 @@ def delete_session(session_id: str, st: State, who: CurrentPrincipal) -> Respons
     return Response(status_code=204)
 
 
+def _artifact_ref(st: AppState, session_id: str, kind: str) -> tuple[str, str]:
+    with st.db.session() as s:
+        sess = _session(s, session_id)
+        art = next((a for a in sess.artifacts if a.kind == kind), None)
+        if art is None:
+            raise ApiError(409, "not_ready", f"session {session_id} has no {kind} yet "
+                           f"(state {sess.state})")
+        return str(st.store.path(art.relpath)), art.sha256
+
+
+@lru_cache(maxsize=16)
+def _stored_analysis(path: str, sha256: str) -> StoredAnalysis:
+    """Analyses are immutable artifacts: keyed by their checksum, loading once is enough."""
+    return load_npz(Path(path).read_bytes())
+
+
+@lru_cache(maxsize=128)
+def _series_cached(path: str, sha256: str, kind: str, max_points: int) -> dict[str, Any]:
+    from app.series import stored_series_payload
+
+    return stored_series_payload(_stored_analysis(path, sha256), kind, max_points=max_points)
+
+
+def _analysis(st: AppState, session_id: str) -> StoredAnalysis:
+    return _stored_analysis(*_artifact_ref(st, session_id, "analysis"))
+
+
 def _artifact_bytes(st: AppState, session_id: str, kind: str) -> bytes:
     with st.db.session() as s:
         sess = _session(s, session_id)
@@ -195,10 +224,8 @@ def get_series(session_id: str, st: State, who: CurrentPrincipal,
                kind: SeriesKind = "joints",
                max_points: Annotated[int, Query(ge=10, le=200_000)] = 2000) -> dict[str, Any]:
     """Time series, decimated to ``max_points`` per series with each bucket's min and max."""
-    from app.series import stored_series_payload
-
-    stored = load_npz(_artifact_bytes(st, session_id, "analysis"))
-    return stored_series_payload(stored, kind, max_points=max_points)
+    path, sha = _artifact_ref(st, session_id, "analysis")
+    return _series_cached(path, sha, kind, max_points)
 
 
 @router.get("/{session_id}/agreement", responses=ERRORS)
@@ -233,8 +260,7 @@ def export_raw(session_id: str, st: State, who: CurrentPrincipal) -> FileRespons
 def export_angles(session_id: str, st: State, who: CurrentPrincipal) -> PlainTextResponse:
     from app.exports import stored_angles_csv
 
-    stored = load_npz(_artifact_bytes(st, session_id, "analysis"))
-    return PlainTextResponse(stored_angles_csv(stored, session_id=session_id),
+    return PlainTextResponse(stored_angles_csv(_analysis(st, session_id), session_id=session_id),
                              media_type="text/csv")
 
 
@@ -242,5 +268,5 @@ def export_angles(session_id: str, st: State, who: CurrentPrincipal) -> PlainTex
 def export_sto(session_id: str, st: State, who: CurrentPrincipal) -> PlainTextResponse:
     from app.exports import stored_opensense_sto
 
-    stored = load_npz(_artifact_bytes(st, session_id, "analysis"))
-    return PlainTextResponse(stored_opensense_sto(stored), media_type="text/plain")
+    return PlainTextResponse(stored_opensense_sto(_analysis(st, session_id)),
+                             media_type="text/plain")
