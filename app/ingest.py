@@ -35,7 +35,15 @@ def store_session(st: Any, recording: Recording, *, owner: str, source_format: s
                   source_filename: str, subject_code: str | None = None, notes: str = "",
                   report: dict[str, Any] | None = None, raw_upload: Path | None = None,
                   calibration_used: dict[str, Any] | None = None) -> str:
-    """Store the recording (and the raw upload, if any) and queue its analysis."""
+    """Store the recording (and the raw upload, if any) and queue its analysis.
+
+    Without an explicit ``calibration_used`` the modules' newest calibration records are
+    used, copied into the session so later calibrations never change this analysis.
+    """
+    if calibration_used is None:
+        from app.routers.modules import current_calibrations
+
+        calibration_used = current_calibrations(st)
     with st.db.session() as s:
         sess = Session(owner=owner, state="finalising", source_format=source_format,
                        source_filename=source_filename, notes=notes,

@@ -84,10 +84,14 @@ class LiveManager:
         with self._lock:
             if self._link is not None:
                 raise RuntimeError(f"a live capture is running (session {self._session_id})")
+            from app.routers.modules import current_calibrations
+            from fusion import CalibrationRecord
+
+            cal_dicts = current_calibrations(self.st)
             with self.st.db.session() as s:
                 sess = Session(owner=owner, state="recording", source_format="live",
                                source_filename=port, subject_id=subject_id,
-                               import_report={"xbee_mode": mode})
+                               import_report={"xbee_mode": mode}, calibration_used=cal_dicts)
                 s.add(sess)
                 s.flush()
                 session_id = str(sess.id)
@@ -96,7 +100,8 @@ class LiveManager:
             link = SerialLink(port, mode=mode, capture_path=folder / JOURNAL_NAME)  # type: ignore[arg-type]
             link.start()
             self._link, self._session_id = link, session_id
-            self._fusion = LiveFusion()
+            self._fusion = LiveFusion({m: CalibrationRecord.from_dict(d)
+                                       for m, d in cal_dicts.items()})
             self._frames = 0
             self._stop.clear()
             self._thread = threading.Thread(target=self._consume, name="live-fusion",

@@ -113,10 +113,11 @@ def create_app(settings: Settings) -> FastAPI:
                   description="Gait sessions from the seven-module MARG suit: upload, analyse "
                               "with the double-stage fusion, read series and agreement.")
     install_error_handlers(app)
-    from app.routers import health, live, sessions, subjects
+    from app.routers import health, live, modules, sessions, subjects
 
     app.include_router(health.router)
     app.include_router(live.router)
+    app.include_router(modules.router)
     app.include_router(subjects.router)
     app.include_router(sessions.router)
     return app

@@ -162,3 +162,22 @@ def test_not_found_and_not_ready_have_one_error_shape(server: ServerProcess) -> 
         spec = c.get("/openapi.json").json()
         upload_body = spec["paths"]["/api/sessions"]["post"]["requestBody"]
         assert "multipart/form-data" in upload_body["content"]
+
+
+def test_module_calibrations_are_used_by_later_sessions(server: ServerProcess) -> None:
+    cals = synthetic.suit_calibrations(3, "clean")
+    with server.client() as c:
+        bad = c.put("/api/modules/M1/calibration", json={"module": "M1"})
+        assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_calibration"
+        wrong = c.put("/api/modules/M2/calibration", json=cals["M1"].to_dict())
+        assert wrong.status_code == 422
+        assert c.put("/api/modules/M9/calibration", json={}).status_code == 404
+        for code, rec in cals.items():
+            r = c.put(f"/api/modules/{code}/calibration", json=rec.to_dict())
+            assert r.status_code == 200, r.text
+        listed = {m["module_code"]: m for m in c.get("/api/modules").json()}
+        assert set(listed) == set(cals) and all(m["calibrated_at"] for m in listed.values())
+        sid = upload(c, [("walk.cap", capture_bytes())]).json()["id"]
+        detail = wait_ready(c, sid)
+        assert detail["state"] == "ready"
+        assert detail["calibrated_modules"] == sorted(cals)

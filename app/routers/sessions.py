@@ -73,6 +73,7 @@ class SessionOut(BaseModel):
     quality: dict[str, Any] | None = None
     notes_analysis: list[Any] | None = None
     import_report: dict[str, Any] | None = None
+    calibrated_modules: list[str] | None = None
 
 
 def _latest_job(sess: Session) -> Job | None:
@@ -93,6 +94,7 @@ def _out(sess: Session, *, detail: bool = False) -> SessionOut:
         notes_analysis=sess.analysis.notes if detail and sess.analysis else None,
         import_report={k: v for k, v in (sess.import_report or {}).items() if k != "strides"}
         if detail else None,
+        calibrated_modules=sorted(sess.calibration_used or {}) if detail else None,
     )
 
 

@@ -1,0 +1,74 @@
+"""The suit's modules and their calibration records (hard/soft iron, dip, gyro offset).
+
+The newest record of each module is used for every session stored after it, uploads and live
+captures alike, and copied into the session (``calibration_used``) so a later calibration
+never changes an old analysis.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends
+from pydantic import BaseModel
+from sqlalchemy import select
+
+from app.auth import CurrentPrincipal
+from app.errors import ApiError
+from app.main import AppState, state_of
+from app.models import Module, utcnow
+from fusion import CalibrationRecord
+
+router = APIRouter(prefix="/api/modules", tags=["modules"])
+State = Annotated[AppState, Depends(state_of)]
+MODULE_CODES = tuple(f"M{i}" for i in range(1, 8))
+
+
+class ModuleOut(BaseModel):
+    module_code: str
+    device_id: int
+    calibrated_at: datetime | None
+    calibration: dict[str, Any] | None
+
+
+def _out(m: Module) -> ModuleOut:
+    return ModuleOut(module_code=m.module_code, device_id=m.device_id,
+                     calibrated_at=m.calibrated_at, calibration=m.calibration)
+
+
+@router.get("")
+def list_modules(st: State, who: CurrentPrincipal) -> list[ModuleOut]:
+    with st.db.session() as s:
+        return [_out(m) for m in s.scalars(select(Module).order_by(Module.module_code))]
+
+
+@router.put("/{module_code}/calibration")
+def put_calibration(module_code: str, record: dict[str, Any], st: State,
+                    who: CurrentPrincipal) -> ModuleOut:
+    """Store a module's calibration record (``fusion.CalibrationRecord.to_dict()`` form)."""
+    if module_code not in MODULE_CODES:
+        raise ApiError(404, "not_found", f"no module {module_code}: M1 … M7")
+    try:
+        parsed = CalibrationRecord.from_dict(record)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ApiError(422, "bad_calibration", f"not a calibration record: {e}") from e
+    if parsed.module != module_code:
+        raise ApiError(422, "bad_calibration", f"the record is for {parsed.module}, "
+                       f"not {module_code}")
+    with st.db.session() as s:
+        m = s.scalar(select(Module).where(Module.module_code == module_code))
+        if m is None:
+            m = Module(module_code=module_code)
+            s.add(m)
+        m.calibration = parsed.to_dict()
+        m.calibrated_at = utcnow()
+        s.flush()
+        return _out(m)
+
+
+def current_calibrations(st: AppState) -> dict[str, dict[str, Any]]:
+    """The newest calibration record of every calibrated module, by module code."""
+    with st.db.session() as s:
+        return {m.module_code: m.calibration for m in s.scalars(select(Module))
+                if m.calibration}
