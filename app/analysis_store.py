@@ -18,6 +18,8 @@ from fusion import Analysis
 __all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz"]
 
 _GROUPS = ("sensor_quat", "segment_quat", "euler_deg", "joint_angles_deg", "trajectories")
+#: Bland–Altman points (pairwise mean, difference) per segment and axis: ``ba/<seg>/<axis>``.
+BA_GROUP = "ba"
 
 
 def analysis_to_npz(a: Analysis) -> bytes:
@@ -25,6 +27,10 @@ def analysis_to_npz(a: Analysis) -> bytes:
     for group in _GROUPS:
         for name, arr in getattr(a, group).items():
             arrays[f"{group}/{name}"] = np.asarray(arr, dtype=np.float32)
+    for seg, agr in a.reference_agreement.items():
+        for axis, pts in agr.points.items():
+            arrays[f"{BA_GROUP}/{seg}/{axis}"] = np.stack(
+                [np.asarray(pts.mean), np.asarray(pts.diff)], axis=1).astype(np.float32)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     return buf.getvalue()

@@ -250,6 +250,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=None, help="uploads per format (default 3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--database-url", default=None, help="default SQLite in the temp data dir")
+    p.add_argument("--no-live", action="store_true",
+                   help="skip the live frame-in → WebSocket-out latency (bench.live_ws)")
     args = p.parse_args(argv)
     minutes = args.minutes or (1.0 if args.quick else 10.0)
     n_requests = args.requests or (5 if args.quick else 30)
@@ -299,6 +301,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     missed = [r.label.strip() for r in rows if r.ok is False]
     print(f"targets: {'all met' if not missed else 'missed: ' + '; '.join(missed)} "
           f"(bench ran {time.perf_counter() - t_start:.0f} s)")
+    if not (args.quick or args.no_live):
+        from bench.live_ws import main as live_main
+
+        print()
+        live_main(["--seconds", "8", "--upload-minutes", str(minutes)])
     return 0
 
 

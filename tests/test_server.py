@@ -95,6 +95,11 @@ def test_upload_each_format_then_restart_and_find_everything(server: ServerProce
             ids["xsens"] = r.json()["id"]
             detail = wait_ready(c, ids["xsens"])
             assert detail["state"] == "ready", detail
+        agr = c.get(f"/api/sessions/{ids['capture']}/agreement", params={"points": 200}).json()
+        ba = agr["bland_altman_points"]["pelvis"]["y_pitch"]
+        assert 0 < len(ba["mean"]) == len(ba["diff"]) <= 200
+        template = c.get("/api/sessions/csv-template")
+        assert template.status_code == 200 and "M7_gyr_x_rad_s" in template.text
         by_subject = c.get("/api/sessions", params={"subject": subject}).json()
         assert {s["id"] for s in by_subject} == {ids["capture"], ids["csv"]}
         angles = c.get(f"/api/sessions/{ids['csv']}/export/angles.csv")

@@ -9,6 +9,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import FileResponse, PlainTextResponse, Response
 from pydantic import BaseModel
@@ -142,6 +143,15 @@ def _mapping(text: str | None) -> dict[str, str] | None:
     return value
 
 
+@router.get("/csv-template", responses=ERRORS, response_class=PlainTextResponse)
+def get_csv_template(who: CurrentPrincipal) -> PlainTextResponse:
+    """A CSV with the documented columns (all seven modules, DMP reference), ready to fill."""
+    from app.importers.csv_format import csv_template
+
+    return PlainTextResponse(csv_template(), media_type="text/csv", headers={
+        "Content-Disposition": 'attachment; filename="gaitdash-template.csv"'})
+
+
 @router.get("", responses=ERRORS)
 def list_sessions(st: State, who: CurrentPrincipal,
                   subject: Annotated[str | None, Query(description="subject code")] = None,
@@ -231,12 +241,31 @@ def get_series(session_id: str, st: State, who: CurrentPrincipal,
 
 
 @router.get("/{session_id}/agreement", responses=ERRORS)
-def get_agreement(session_id: str, st: State, who: CurrentPrincipal) -> dict[str, Any]:
+def get_agreement(session_id: str, st: State, who: CurrentPrincipal,
+                  points: Annotated[int, Query(ge=0, le=20_000, description="Bland–Altman "
+                                               "points per segment and axis (0: none)")] = 0
+                  ) -> dict[str, Any]:
+    """RMSE, bias, limits of agreement with their intervals and n, per segment, axis and
+    joint; with ``points`` the Bland–Altman scatter (mean, difference), evenly thinned."""
     with st.db.session() as s:
         sess = _session(s, session_id)
         if sess.analysis is None:
             raise ApiError(409, "not_ready", f"session {session_id} is {sess.state}")
-        return {"agreement": sess.analysis.agreement, "quality": sess.analysis.quality}
+        out: dict[str, Any] = {"agreement": sess.analysis.agreement,
+                               "quality": sess.analysis.quality}
+    if points:
+        stored = _analysis(st, session_id)
+        scatter: dict[str, dict[str, dict[str, list[float]]]] = {}
+        for key, arr in stored.groups.get("ba", {}).items():
+            seg, axis = key.split("/", 1)
+            ok = arr[np.all(np.isfinite(arr), axis=1)]
+            pick = ok[np.linspace(0, len(ok) - 1, min(points, len(ok))).astype(int)] \
+                if len(ok) else ok
+            scatter.setdefault(seg, {})[axis] = {"mean": pick[:, 0].round(4).tolist(),
+                                                 "diff": pick[:, 1].round(4).tolist()}
+        out["bland_altman_points"] = scatter
+    return out
+
 
 
 @router.get("/{session_id}/export/session", responses=ERRORS)
