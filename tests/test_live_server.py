@@ -97,3 +97,36 @@ def test_live_stop_makes_an_analysed_session(tmp_path: Path) -> None:
         detail = wait_ready(c, sid)
         assert detail["state"] == "ready", detail
         assert c.get(f"/api/sessions/{sid}/series", params={"kind": "euler"}).status_code == 200
+
+
+def test_a_device_full_rate_recording_attaches_to_its_live_session(tmp_path: Path) -> None:
+    from _server import wait_ready
+
+    from fusion import synthetic
+    from hardware.device import default_config, device_stream
+    from hardware.frames import FrameType
+    from hardware.protocol import encode_frame
+
+    with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
+        sid = c.post("/api/live/start", json={}).json()["session_id"]
+        time.sleep(2.0)
+        c.post("/api/live/stop")
+        assert wait_ready(c, sid)["state"] == "ready"
+        rec = synthetic.walk(seed=0, profile="clean").recording
+        raw = b"".join(encode_frame(f) for f in device_stream(
+            rec, default_config("at", stream_type=FrameType.RAW), loop=False))
+        live_rate = b"".join(encode_frame(f) for f in device_stream(
+            rec, default_config("at"), loop=False))
+        r = c.post(f"/api/sessions/{sid}/attach", files=[("file", ("live.cap", live_rate))])
+        assert r.status_code == 422 and r.json()["error"]["code"] == "not_full_rate"
+        other = b"".join(encode_frame(f) for f in device_stream(
+            rec, default_config("at", stream_type=FrameType.RAW, device_id=7), loop=False))
+        r = c.post(f"/api/sessions/{sid}/attach", files=[("file", ("other.bin", other))])
+        assert r.status_code == 422 and r.json()["error"]["code"] == "other_device"
+        r = c.post(f"/api/sessions/{sid}/attach", files=[("file", ("sd-card.bin", raw))])
+        assert r.status_code == 202, r.text
+        assert wait_ready(c, sid)["state"] == "ready"
+        series = c.get(f"/api/sessions/{sid}/series", params={"kind": "euler",
+                                                               "max_points": 100000}).json()
+        n = len(series["series"]["pelvis"]["time_s"])
+        assert n == rec.modules["pelvis"].n_samples  # the 200 Hz samples, not the 40 Hz ones

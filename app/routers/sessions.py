@@ -21,7 +21,7 @@ from app.errors import ApiError, ErrorBody
 from app.importers import ImportFormatError
 from app.ingest import import_error_detail, run_import, store_session
 from app.main import AppState, state_of
-from app.models import Job, Session, Subject
+from app.models import Artifact, Job, Session, Subject
 from app.upload import read_multipart
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -157,6 +157,10 @@ def list_sessions(st: State, who: CurrentPrincipal,
                   subject: Annotated[str | None, Query(description="subject code")] = None,
                   state: Annotated[str | None, Query()] = None,
                   q: Annotated[str | None, Query(description="file name or notes contain")]
+                  = None,
+                  since: Annotated[datetime | None, Query(description="recorded at or after")]
+                  = None,
+                  until: Annotated[datetime | None, Query(description="recorded before")]
                   = None) -> list[SessionOut]:
     with st.db.session() as s:
         stmt = select(Session).order_by(Session.created_at.desc())
@@ -166,6 +170,10 @@ def list_sessions(st: State, who: CurrentPrincipal,
             stmt = stmt.where(Session.state == state)
         if q:
             stmt = stmt.where(Session.source_filename.contains(q) | Session.notes.contains(q))
+        if since:
+            stmt = stmt.where(Session.recorded_at >= since.replace(tzinfo=None))
+        if until:
+            stmt = stmt.where(Session.recorded_at < until.replace(tzinfo=None))
         return [_out(x) for x in s.scalars(stmt)]
 
 
@@ -174,6 +182,56 @@ def _session(s: Any, session_id: str) -> Session:
     if sess is None:
         raise ApiError(404, "not_found", f"no session {session_id}")
     return sess
+
+
+@router.post("/{session_id}/attach", status_code=202, openapi_extra=UPLOAD_SCHEMA,
+             responses=ERRORS)
+async def attach_full_rate(session_id: str, request: Request, st: State,
+                           who: CurrentPrincipal) -> SessionOut:
+    """Attach the device's own full-rate (200 Hz RAW) recording to the live session it
+    belongs to: same device id, overlapping device time. It replaces the live-rate recording
+    for the analysis; the live journal stays."""
+    with st.db.session() as s:
+        sess = _session(s, session_id)
+        if sess.source_format != "live":
+            raise ApiError(409, "not_live", "only a live session takes a full-rate recording")
+        live_cfg = dict(sess.device_config or {})
+    form = await read_multipart(request, st.store, st.settings.max_upload_bytes)
+    try:
+        if len(form.files) != 1:
+            raise ApiError(400, "one_file", "attach exactly one device recording")
+        f = form.files[0]
+        result = await asyncio.get_running_loop().run_in_executor(
+            st.import_pool, run_import, [str(f.path)], [f.filename], "capture", {}, None)
+        cfg = result.recording.metadata.get("device_config") or {}
+        if cfg.get("stream_type") != 3:
+            raise ApiError(422, "not_full_rate", f"{f.filename} is not a full-rate (RAW) "
+                           "device recording")
+        if live_cfg and cfg.get("device_id") != live_cfg.get("device_id"):
+            raise ApiError(422, "other_device", f"{f.filename} comes from device "
+                           f"{cfg.get('device_id')}, the session from {live_cfg.get('device_id')}")
+        from app.importers.session_format import export_session
+
+        blob = export_session(result.recording, {"session_id": session_id,
+                                                 "source": "device full-rate recording"})
+        stored = st.store.put_bytes(session_id, "recording-fullrate.gaitdash.zip", blob)
+        raw = st.store.put_file(session_id, "device-fullrate" + (Path(f.filename).suffix
+                                                                 or ".bin"), f.path)
+        with st.db.session() as s:
+            sess = _session(s, session_id)
+            for old in [a for a in sess.artifacts if a.kind == "recording"]:
+                s.delete(old)
+            s.add(Artifact(session_id=session_id, kind="recording", relpath=stored.relpath,
+                           sha256=stored.sha256, size_bytes=stored.size_bytes))
+            s.add(Artifact(session_id=session_id, kind="fullrate", relpath=raw.relpath,
+                           sha256=raw.sha256, size_bytes=raw.size_bytes))
+    except ImportFormatError as e:
+        raise ApiError(422, "bad_file", str(e), import_error_detail(e)) from e
+    finally:
+        form.discard()
+    st.jobs.submit(session_id)
+    with st.db.session() as s:
+        return _out(_session(s, session_id))
 
 
 @router.get("/{session_id}", responses=ERRORS)
