@@ -71,6 +71,7 @@ class LiveManager:
         self._frames = 0
         self._recent: deque[Any] = deque(maxlen=256)  # ≈ 6 s at 40 Hz, for the check
         self._config: Any = None
+        self._calibrations: dict[str, Any] = {}
 
     @property
     def active(self) -> bool:
@@ -100,8 +101,9 @@ class LiveManager:
             link = SerialLink(port, mode=mode, capture_path=folder / JOURNAL_NAME)  # type: ignore[arg-type]
             link.start()
             self._link, self._session_id = link, session_id
-            self._fusion = LiveFusion({m: CalibrationRecord.from_dict(d)
-                                       for m, d in cal_dicts.items()})
+            self._calibrations = {m: CalibrationRecord.from_dict(d)
+                                  for m, d in cal_dicts.items()}
+            self._fusion = LiveFusion(self._calibrations)
             self._frames = 0
             self._stop.clear()
             self._thread = threading.Thread(target=self._consume, name="live-fusion",
@@ -176,6 +178,14 @@ class LiveManager:
                                    "gravity_m_s2": round(g, 3), "still": still,
                                    "max_rotation_rad_s": round(motion, 3),
                                    "field_norm_uT": None if mag is None else round(mag, 2)}
+            cal = self._calibrations.get(sig.module)
+            if cal is not None and sig.mag is not None:
+                from fusion.calibration import check_field
+
+                warnings = check_field(cal, sig.mag, acc, None, mag_valid=sig.mag_valid,
+                                       acc_valid=sig.acc_valid)
+                out["modules"][seg]["field_check"] = warnings
+                problems.extend(warnings)
             if abs(g - 9.81) > 0.5:
                 problems.append(f"{sig.module} ({seg}): |acc| {g:.2f} m/s² is not gravity")
             if not still:

@@ -79,7 +79,13 @@ def test_live_capture_two_clients_then_kill_and_recover(tmp_path: Path) -> None:
 
 
 def test_live_stop_makes_an_analysed_session(tmp_path: Path) -> None:
+    from fusion import synthetic
+
     with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
+        # the emulator's modules are the synthetic lab's seed 0: calibrate them as a clinic would
+        for code, rec in synthetic.suit_calibrations(0, "clean").items():
+            assert c.put(f"/api/modules/{code}/calibration", json=rec.to_dict()).status_code \
+                == 200
         sid = c.post("/api/live/start", json={}).json()["session_id"]
         deadline = time.monotonic() + 10
         while c.get("/api/live/status").json()["frames"] < 80 and time.monotonic() < deadline:
@@ -89,6 +95,7 @@ def test_live_stop_makes_an_analysed_session(tmp_path: Path) -> None:
                                          "right_thigh", "right_shank", "right_foot"}
         assert all(abs(m["gravity_m_s2"] - 9.81) < 3 for m in check["modules"].values())
         assert check["link"]["state"] == "open" and isinstance(check["problems"], list)
+        assert all(m["field_check"] == [] for m in check["modules"].values())  # same field
         assert c.post("/api/live/stop").json()["session_id"] == sid
         assert c.get("/api/live/check").status_code == 409
         assert c.post("/api/live/stop").status_code == 409
