@@ -60,6 +60,7 @@ from sqlalchemy.engine import Connection, Engine
 
 from app.db import Database, migrate
 from app.settings import Settings
+from app.storage import fsync_dir, sha256_file
 
 __all__ = ["BACKUP_FORMAT", "EXPORT_FORMAT", "BackupError", "BackupResult", "ErasurePlan",
            "ExportResult", "RestoreResult", "backup", "erase_subject", "export_subject",
@@ -195,22 +196,6 @@ class _HashingReader:
         return data
 
 
-def _sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        while chunk := f.read(_CHUNK):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _safe_relpath(relpath: str) -> PurePosixPath:
     p = PurePosixPath(relpath)
     if p.is_absolute() or not p.parts or any(part in ("", ".", "..") for part in p.parts):
@@ -233,7 +218,7 @@ def _atomic_output(out: Path) -> Iterator[Path]:
         with tmp.open("rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, out)
-        _fsync_dir(out.parent)
+        fsync_dir(out.parent)
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -259,7 +244,7 @@ def _problem(store_root: Path, ref: _ArtifactRef) -> str | None:
     path = store_root / _safe_relpath(ref.relpath)
     if not path.is_file():
         return "missing"
-    if _sha256_of(path) != ref.sha256:
+    if sha256_file(path) != ref.sha256:
         return "checksum mismatch"
     return None
 
@@ -599,7 +584,7 @@ def _load(db: Database, dumps: dict[str, dict[str, Any]], staging: Path, artifac
             os.rename(artifact_dir, previous)
         os.rename(new, artifact_dir)
         swapped = True
-        _fsync_dir(artifact_dir.parent)
+        fsync_dir(artifact_dir.parent)
 
     def swap_back() -> None:
         os.rename(artifact_dir, new)

@@ -12,7 +12,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["ArtifactStore", "StoredFile", "sha256_file"]
+__all__ = ["ArtifactStore", "StoredFile", "fsync_dir", "sha256_file"]
 
 _CHUNK = 1 << 20
 
@@ -25,7 +25,8 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
+    """Make a rename inside ``path`` durable."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -71,7 +72,7 @@ class ArtifactStore:
         size = src.stat().st_size
         dest = folder / name
         os.replace(src, dest)
-        _fsync_dir(folder)
+        fsync_dir(folder)
         return StoredFile(f"{session_id}/{name}", digest, size)
 
     def path(self, relpath: str) -> Path:
