@@ -17,7 +17,7 @@ from app.importers.session_format import export_session
 from app.models import Artifact, Session, Subject
 from fusion import Recording
 
-__all__ = ["store_session"]
+__all__ = ["import_error_detail", "run_import", "store_recording", "store_session"]
 
 
 def _subject_id(db_session: Any, code: str | None) -> str | None:
@@ -29,6 +29,23 @@ def _subject_id(db_session: Any, code: str | None) -> str | None:
         db_session.add(subj)
         db_session.flush()
     return str(subj.id)
+
+
+def store_recording(st: Any, session_id: str, recording: Recording, *, source: str,
+                    name: str = "recording.gaitdash.zip") -> None:
+    """Write a session's recording (as a session export) and make it *the* recording
+    artifact the analysis reads, replacing any earlier one."""
+    blob = export_session(recording, {"session_id": session_id, "source": source})
+    f = st.store.put_bytes(session_id, name, blob)  # same name: the file was replaced
+    with st.db.session() as s:
+        for old in s.scalars(select(Artifact).where(Artifact.session_id == session_id,
+                                                    Artifact.kind == "recording")):
+            if old.relpath != f.relpath:  # a recording under another name is superseded
+                st.store.path(old.relpath).unlink(missing_ok=True)
+            s.delete(old)
+        s.flush()
+        s.add(Artifact(session_id=session_id, kind="recording", relpath=f.relpath,
+                       sha256=f.sha256, size_bytes=f.size_bytes))
 
 
 def store_session(st: Any, recording: Recording, *, owner: str, source_format: str,
@@ -54,15 +71,12 @@ def store_session(st: Any, recording: Recording, *, owner: str, source_format: s
         s.flush()
         session_id = str(sess.id)
     try:
-        blob = export_session(recording, {"session_id": session_id, "source": source_format})
-        stored = [("recording", st.store.put_bytes(session_id, "recording.gaitdash.zip", blob))]
+        store_recording(st, session_id, recording, source=source_format)
         if raw_upload is not None:
             suffix = Path(source_filename).suffix or ".bin"
-            stored.append(("upload", st.store.put_file(session_id, f"upload{suffix}",
-                                                       raw_upload)))
-        with st.db.session() as s:
-            for kind, f in stored:
-                s.add(Artifact(session_id=session_id, kind=kind, relpath=f.relpath,
+            f = st.store.put_file(session_id, f"upload{suffix}", raw_upload)
+            with st.db.session() as s:
+                s.add(Artifact(session_id=session_id, kind="upload", relpath=f.relpath,
                                sha256=f.sha256, size_bytes=f.size_bytes))
     except Exception:
         st.store.delete_session(session_id)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from app.models import Artifact, Session, utcnow
+from app.storage import sha256_file
 from hardware.live import LiveFusion
 from hardware.serial_link import SerialLink
 
@@ -224,7 +224,7 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
     """Decode a session's journal into its recording artifact; analyse (``final_state`` None)
     or just mark the session (e.g. ``"interrupted"``). False if the journal holds no data."""
     from app.importers.capture_format import import_capture
-    from app.importers.session_format import export_session
+    from app.ingest import store_recording
 
     path = _journal(st, session_id)
     sidecar = path.with_name(path.name + ".json")
@@ -238,14 +238,11 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
                 sess.state = final_state or "failed"
                 sess.error = f"live journal: {e}"
         return False
-    blob = export_session(recording, {"session_id": session_id, "source": "live"})
-    stored = st.store.put_bytes(session_id, "recording.gaitdash.zip", blob)
+    store_recording(st, session_id, recording, source="live")
     with st.db.session() as s:
-        s.add(Artifact(session_id=session_id, kind="recording", relpath=stored.relpath,
-                       sha256=stored.sha256, size_bytes=stored.size_bytes))
         s.add(Artifact(session_id=session_id, kind="upload",
                        relpath=f"{session_id}/{JOURNAL_NAME}",
-                       sha256=_sha(path), size_bytes=path.stat().st_size))
+                       sha256=sha256_file(path), size_bytes=path.stat().st_size))
         sess = s.get(Session, session_id)
         if sess is not None:
             sess.device_config = recording.metadata.get("device_config")
@@ -257,23 +254,8 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
     return True
 
 
-def _sha(path: Path) -> str:
-    from app.storage import sha256_file
-
-    return sha256_file(path)
-
-
 def recover_journal(st: Any, session_id: str) -> bool:
     """A capture the server did not live to stop: keep every flushed frame, ``interrupted``."""
     if not _journal(st, session_id).exists():
         return False
     return finalise_journal(st, session_id, final_state="interrupted")
-
-
-def wait_for(cond: Any, timeout_s: float) -> bool:  # small helper for callers and tests
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return False

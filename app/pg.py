@@ -350,34 +350,31 @@ def _admin_engine(url: str) -> Any:
                          poolclass=NullPool)
 
 
-def create_database(url: str, name: str) -> str:
-    """Create the empty database ``name`` on the server of ``url``; return its URL."""
+def _admin_execute(url: str, name: str, sql: str) -> None:
+    """Run one database-level statement (``CREATE``/``DROP DATABASE``) outside a transaction."""
     from sqlalchemy import text
-    from sqlalchemy.engine import make_url
 
     if not _NAME_RE.fullmatch(name):
         raise ValueError(f"database name {name!r}: use lower-case letters, digits, '_'")
     engine = _admin_engine(url)
     try:
         with engine.connect() as conn:
-            conn.execute(text(f'CREATE DATABASE "{name}"'))
+            conn.execute(text(sql))
     finally:
         engine.dispose()
+
+
+def create_database(url: str, name: str) -> str:
+    """Create the empty database ``name`` on the server of ``url``; return its URL."""
+    from sqlalchemy.engine import make_url
+
+    _admin_execute(url, name, f'CREATE DATABASE "{name}"')
     return make_url(url).set(database=name).render_as_string(hide_password=False)
 
 
 def drop_database(url: str, name: str) -> None:
     """Drop ``name`` on the server of ``url``, ending any connection still open to it."""
-    from sqlalchemy import text
-
-    if not _NAME_RE.fullmatch(name):
-        raise ValueError(f"database name {name!r}: use lower-case letters, digits, '_'")
-    engine = _admin_engine(url)
-    try:
-        with engine.connect() as conn:
-            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-    finally:
-        engine.dispose()
+    _admin_execute(url, name, f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 def main(argv: Sequence[str] | None = None) -> int:

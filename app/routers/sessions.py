@@ -19,7 +19,7 @@ from app.analysis_store import StoredAnalysis, load_npz
 from app.auth import CurrentPrincipal
 from app.errors import ApiError, ErrorBody
 from app.importers import ImportFormatError
-from app.ingest import import_error_detail, run_import, store_session
+from app.ingest import import_error_detail, run_import, store_recording, store_session
 from app.main import AppState, state_of
 from app.models import Artifact, Job, Session, Subject
 from app.upload import read_multipart
@@ -210,19 +210,12 @@ async def attach_full_rate(session_id: str, request: Request, st: State,
         if live_cfg and cfg.get("device_id") != live_cfg.get("device_id"):
             raise ApiError(422, "other_device", f"{f.filename} comes from device "
                            f"{cfg.get('device_id')}, the session from {live_cfg.get('device_id')}")
-        from app.importers.session_format import export_session
-
-        blob = export_session(result.recording, {"session_id": session_id,
-                                                 "source": "device full-rate recording"})
-        stored = st.store.put_bytes(session_id, "recording-fullrate.gaitdash.zip", blob)
+        store_recording(st, session_id, result.recording,
+                        source="device full-rate recording",
+                        name="recording-fullrate.gaitdash.zip")
         raw = st.store.put_file(session_id, "device-fullrate" + (Path(f.filename).suffix
                                                                  or ".bin"), f.path)
         with st.db.session() as s:
-            sess = _session(s, session_id)
-            for old in [a for a in sess.artifacts if a.kind == "recording"]:
-                s.delete(old)
-            s.add(Artifact(session_id=session_id, kind="recording", relpath=stored.relpath,
-                           sha256=stored.sha256, size_bytes=stored.size_bytes))
             s.add(Artifact(session_id=session_id, kind="fullrate", relpath=raw.relpath,
                            sha256=raw.sha256, size_bytes=raw.size_bytes))
     except ImportFormatError as e:
@@ -276,14 +269,7 @@ def _analysis(st: AppState, session_id: str) -> StoredAnalysis:
 
 
 def _artifact_bytes(st: AppState, session_id: str, kind: str) -> bytes:
-    with st.db.session() as s:
-        sess = _session(s, session_id)
-        art = next((a for a in sess.artifacts if a.kind == kind), None)
-        if art is None:
-            raise ApiError(409, "not_ready", f"session {session_id} has no {kind} yet "
-                           f"(state {sess.state})")
-        relpath = art.relpath
-    return st.store.path(relpath).read_bytes()
+    return Path(_artifact_ref(st, session_id, kind)[0]).read_bytes()
 
 
 SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory"]
