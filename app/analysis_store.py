@@ -8,7 +8,7 @@ the database row.
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -17,13 +17,16 @@ from fusion import Analysis
 
 __all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz"]
 
-_GROUPS = ("sensor_quat", "segment_quat", "euler_deg", "joint_angles_deg", "trajectories")
+_GROUPS = ("sensor_quat", "segment_quat", "euler_deg", "joint_angles_deg", "trajectories",
+           "reference_euler_deg", "reference_segment_quat", "reference_joint_angles_deg")
 #: Bland–Altman points (pairwise mean, difference) per segment and axis: ``ba/<seg>/<axis>``.
 BA_GROUP = "ba"
 
 
 def analysis_to_npz(a: Analysis) -> bytes:
-    arrays: dict[str, np.ndarray] = {"time_s": np.asarray(a.time_s)}
+    arrays: dict[str, np.ndarray] = {
+        "time_s": np.asarray(a.time_s),
+        "still_periods_s": np.asarray(a.still_periods_s, dtype=np.float64).reshape(-1, 2)}
     for group in _GROUPS:
         for name, arr in getattr(a, group).items():
             arrays[f"{group}/{name}"] = np.asarray(arr, dtype=np.float32)
@@ -42,6 +45,8 @@ class StoredAnalysis:
 
     time_s: np.ndarray
     groups: dict[str, dict[str, np.ndarray]]
+    #: (k, 2) rest intervals of the pelvis in seconds (empty for analyses stored before them)
+    still_periods_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 def load_npz(data: bytes) -> StoredAnalysis:
@@ -51,7 +56,9 @@ def load_npz(data: bytes) -> StoredAnalysis:
             if "/" in key:
                 group, name = key.split("/", 1)
                 groups.setdefault(group, {})[name] = z[key].astype(np.float64)
-        return StoredAnalysis(z["time_s"].astype(np.float64), groups)
+        still = z["still_periods_s"] if "still_periods_s" in z.files else np.zeros((0, 2))
+        return StoredAnalysis(z["time_s"].astype(np.float64), groups,
+                              np.asarray(still, dtype=np.float64).reshape(-1, 2))
 
 
 def _finite(x: float) -> float | None:

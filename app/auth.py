@@ -12,7 +12,8 @@ from typing import Annotated
 
 from fastapi import Depends, WebSocket
 
-__all__ = ["CurrentPrincipal", "Principal", "WebSocketRegistry", "current_principal"]
+__all__ = ["CurrentPrincipal", "Principal", "WebSocketRegistry", "current_principal",
+           "origin_allowed"]
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,21 @@ def current_principal() -> Principal:
 
 
 CurrentPrincipal = Annotated[Principal, Depends(current_principal)]
+
+
+def origin_allowed(ws: WebSocket, public_origin: str = "") -> bool:
+    """Cross-site WebSocket hijacking guard: a browser always sends ``Origin`` on a WebSocket
+    handshake, and a page of another site must not ride on this one's credentials. Accepted:
+    no Origin (not a browser), the configured public origin, or the origin the request itself
+    names (scheme + ``Host``)."""
+    origin = ws.headers.get("origin")
+    if origin is None:
+        return True
+    if public_origin:
+        return origin == public_origin
+    host = ws.headers.get("host", "")
+    scheme = "https" if ws.url.scheme == "wss" else "http"
+    return bool(host) and origin == f"{scheme}://{host}"
 
 
 class WebSocketRegistry:

@@ -42,6 +42,7 @@ class AppState:
     live: Any = None
     emulator: Any = None
     import_pool: Any = None
+    viewers: Any = None
 
 
 def state_of(request: Request) -> AppState:
@@ -77,6 +78,10 @@ def create_app(settings: Settings) -> FastAPI:
         for session_id in recovered.pop("interrupted_ids"):
             recover_journal(st, session_id)
         st.live = LiveManager(st)
+        from app.viewer import ViewerHub
+
+        live = st.live
+        st.viewers = ViewerHub(live_state=lambda: live.snapshot if live.active else None)
         st.import_pool = ProcessPoolExecutor(max_workers=1,
                                              mp_context=multiprocessing.get_context("spawn"))
         if settings.extra.get("emulator"):
@@ -101,6 +106,7 @@ def create_app(settings: Settings) -> FastAPI:
         try:
             yield
         finally:
+            st.viewers.close_all()
             if st.live is not None and st.live.active:
                 st.live.stop()
             if st.emulator is not None:
@@ -113,11 +119,12 @@ def create_app(settings: Settings) -> FastAPI:
                   description="Gait sessions from the seven-module MARG suit: upload, analyse "
                               "with the double-stage fusion, read series and agreement.")
     install_error_handlers(app)
-    from app.routers import health, live, modules, sessions, subjects
+    from app.routers import health, live, modules, sessions, subjects, viewer
 
     app.include_router(health.router)
     app.include_router(live.router)
     app.include_router(modules.router)
     app.include_router(subjects.router)
     app.include_router(sessions.router)
+    app.include_router(viewer.router)
     return app

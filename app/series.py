@@ -164,6 +164,9 @@ _KIND_SPEC: Final[dict[str, tuple[str, str, int]]] = {
     "euler": ("euler_deg", "deg", 3),
     "joints": ("joint_angles_deg", "deg", 3),
     "trajectory": ("trajectories", "1", 5),
+    "reference_euler": ("reference_euler_deg", "deg", 3),
+    "reference_joints": ("reference_joint_angles_deg", "deg", 3),
+    "reference_segments": ("reference_segment_quat", "1", 6),
 }
 KINDS: Final[tuple[str, ...]] = tuple(_KIND_SPEC)
 _TIME_DECIMALS: Final = 4  # 0.1 ms: a 200 Hz sample is 5 ms
@@ -179,15 +182,21 @@ _DESCRIPTIONS: Final = {
               "rotation",
     "trajectory": "paper Eq. 11 trajectory: the point [0, 0, −1] carried by the module, in "
                   "earth axes (ENU, unit length)",
+    "reference_euler": "the recording's reference (DMP or vendor filter) as Eq. 10 angles in "
+                       "the same panel axes, degrees",
+    "reference_joints": "joint angles from the reference orientations through the same "
+                        "sensor-to-segment alignment, degrees",
+    "reference_segments": "the reference's segment orientations, quaternion [w, x, y, z], "
+                          "segment → earth (ENU)",
 }
 
 
 def _columns(kind: str, name: str) -> tuple[str, ...]:
-    if kind in ("orientation", "segments"):
+    if kind in ("orientation", "segments", "reference_segments"):
         return _QUAT_COLUMNS
-    if kind == "euler":
+    if kind in ("euler", "reference_euler"):
         return EULER_AXES
-    if kind == "joints":
+    if kind in ("joints", "reference_joints"):
         return JOINT_ANGLE_NAMES[_JOINT_KIND[name]] if name in _JOINT_KIND else ("a", "b", "c")
     return ("x", "y", "z")
 

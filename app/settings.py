@@ -46,6 +46,9 @@ class Settings:
             seven-module CSV is ≈ 100 MB).
         seed_demo: on an empty database, add the synthetic demo session.
         analysis_workers: threads for analyses (the numba kernel releases the GIL).
+        public_origin: the origin browsers see (``https://gait.example.org``) when the server
+            sits behind a TLS proxy; WebSockets from any other Origin are refused. Empty: the
+            request's own ``Host`` is the only origin accepted.
     """
 
     data_dir: Path
@@ -58,6 +61,7 @@ class Settings:
     seed_demo: bool = True
     analysis_workers: int = 1
     allow_remote: bool = False
+    public_origin: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -99,6 +103,7 @@ class Settings:
             "max_upload_bytes": int(env.get("GAITDASH_MAX_UPLOAD_BYTES", str(512 * _MIB))),
             "seed_demo": env.get("GAITDASH_SEED_DEMO", "1") not in ("0", "false", "no"),
             "allow_remote": env.get("GAITDASH_ALLOW_REMOTE", "0") in ("1", "true", "yes"),
+            "public_origin": env.get("GAITDASH_PUBLIC_ORIGIN", "").rstrip("/"),
         }
         kw.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kw)

@@ -35,6 +35,7 @@ from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
 from fusion.recording import ModuleSignals, Recording
+from fusion.rest import detect_still
 from fusion.rotations import FloatArray, euler_zyx
 from fusion.settings import FilterSettings
 
@@ -81,6 +82,13 @@ class Analysis:
     #: what ``reference_agreement`` compares: "segment panels" or "raw modules"
     agreement_frame: str = "raw modules"
     notes: tuple[str, ...] = ()
+    #: the recording's reference (DMP / vendor filter) through the same alignment, for the
+    #: overlays and the 3D "ghost": Eq. 10 angles, segment orientations, joint angles
+    reference_euler_deg: dict[str, FloatArray] = field(default_factory=dict)
+    reference_segment_quat: dict[str, FloatArray] = field(default_factory=dict)
+    reference_joint_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
+    #: (start, stop) in seconds where the pelvis was at rest: shown on every time axis
+    still_periods_s: tuple[tuple[float, float], ...] = ()
 
 
 def _dropped_frames(sig: ModuleSignals) -> int:
@@ -182,13 +190,16 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     segs: dict[str, FloatArray] = {}
     angles: dict[str, FloatArray] = {}
     joint_agr: dict[str, dict[str, AgreementStats]] = {}
+    ref_segs: dict[str, FloatArray] = {}
+    ref_angles: dict[str, FloatArray] = {}
     if alignment is not None:
         segs = segment_orientations(quats, alignment)
         angles = joint_angles(segs)
         ours_cmp = panel_orientations(segs, alignment)
         ref_segs = segment_orientations(refs, alignment)
         refs_cmp = panel_orientations(ref_segs, alignment)
-        joint_agr = _joint_agreement(angles, joint_angles(ref_segs), strides)
+        ref_angles = joint_angles(ref_segs)
+        joint_agr = _joint_agreement(angles, ref_angles, strides)
     ref_agr = {seg: replace(compare_orientations(ours_cmp[seg], refs_cmp[seg], strides=strides),
                             heading_offset_deg=offset)
                for seg, offset in offsets.items()}
@@ -206,7 +217,23 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         joint_agreement=joint_agr,
         agreement_frame="segment panels" if alignment is not None else "raw modules",
         notes=tuple(notes),
+        reference_euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in refs_cmp.items()},
+        reference_segment_quat=ref_segs,
+        reference_joint_angles_deg=ref_angles,
+        still_periods_s=_still_periods(recording),
     )
+
+
+def _still_periods(recording: Recording) -> tuple[tuple[float, float], ...]:
+    """Rest intervals of the pelvis (the body is still when the pelvis is), in seconds."""
+    sig = recording.modules.get("pelvis")
+    gyr = sig.gyro_rates() if sig is not None else None
+    acc = sig.specific_force() if sig is not None else None
+    if sig is None or gyr is None or acc is None:
+        return ()
+    runs = detect_still(gyr, acc, sig.time_s, gyr_valid=sig.gyr_valid, acc_valid=sig.acc_valid)
+    t = sig.time_s
+    return tuple((float(t[a]), float(t[b - 1])) for a, b in runs)
 
 
 def _aligned_references(recording: Recording, estimates: Mapping[str, ModuleEstimate]

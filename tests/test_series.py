@@ -193,7 +193,10 @@ def test_payload_is_json_with_real_samples(walk_analysis: Analysis, kind: str) -
     assert p["kind"] == kind and p["n_samples"] == a.time_s.size
     field = {"orientation": a.sensor_quat, "segments": a.segment_quat,
              "euler": a.euler_deg, "joints": a.joint_angles_deg,
-             "trajectory": a.trajectories}[kind]
+             "trajectory": a.trajectories, "reference_euler": a.reference_euler_deg,
+             "reference_joints": a.reference_joint_angles_deg,
+             "reference_segments": a.reference_segment_quat}[kind]
+    assert field, f"the walk's analysis has no {kind}"
     assert list(p["series"]) == list(field)
     for name, s in p["series"].items():
         full = field[name]
@@ -203,7 +206,8 @@ def test_payload_is_json_with_real_samples(walk_analysis: Analysis, kind: str) -
         np.testing.assert_allclose(a.time_s[idx], s["time_s"], atol=5e-5)
         got = np.column_stack([s["values"][c] for c in s["columns"]])
         np.testing.assert_allclose(got, full[idx], atol=1e-3)  # the samples themselves
-        tol = 10.0 ** -(3 if kind in ("euler", "joints") else 5)
+        tol = 10.0 ** -(5 if kind in ("orientation", "segments", "reference_segments",
+                                      "trajectory") else 3)
         np.testing.assert_allclose(got.max(axis=0), full.max(axis=0), atol=tol)
         np.testing.assert_allclose(got.min(axis=0), full.min(axis=0), atol=tol)
         if kind in ("orientation", "segments"):

@@ -7,13 +7,13 @@ import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from sqlalchemy import select
 
-from app.auth import CurrentPrincipal, current_principal
+from app.auth import CurrentPrincipal, current_principal, origin_allowed
 from app.errors import ApiError
 from app.main import AppState, state_of
-from app.models import Subject
+from app.models import Session, Subject
 
 router = APIRouter(prefix="/api/live", tags=["live"])
 State = Annotated[AppState, Depends(state_of)]
@@ -65,6 +65,27 @@ def stop_live(st: State, who: CurrentPrincipal) -> dict[str, Any]:
     return {"session_id": sid}
 
 
+class MarkerIn(BaseModel):
+    label: str = Field(default="marker", min_length=1, max_length=64)
+
+
+@router.post("/marker", status_code=201)
+def live_marker(body: MarkerIn, st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    """Mark the current moment of the running capture (stored with the session)."""
+    snap = _manager(st).snapshot
+    if not _manager(st).active or snap.session_id is None:
+        raise ApiError(409, "not_running", "no live capture is running")
+    if snap.time_s is None:
+        raise ApiError(409, "no_data", "no frame has arrived yet: nothing to mark")
+    event = {"t_s": round(snap.time_s, 4), "label": body.label, "by": who.id}
+    with st.db.session() as s:
+        sess = s.get(Session, snap.session_id)
+        if sess is None:
+            raise ApiError(404, "not_found", f"no session {snap.session_id}")
+        sess.events = [*(sess.events or []), event]
+    return event
+
+
 @router.get("/check")
 def live_check(st: State, who: CurrentPrincipal) -> dict[str, Any]:
     """Pre-recording check: modules streaming, link quality, stillness and gravity."""
@@ -92,6 +113,9 @@ async def live_ws(ws: WebSocket, display_hz: Annotated[float, Query(gt=0, le=60)
     """
     who = current_principal()
     st: AppState = ws.app.state.gaitdash
+    if not origin_allowed(ws, st.settings.public_origin):
+        await ws.close(code=1008, reason="foreign origin")  # before accept: HTTP 403
+        return
     await ws.accept()
     st.sockets.add(who, ws)
     period = 1.0 / display_hz

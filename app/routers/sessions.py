@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 from datetime import datetime
 from functools import lru_cache
 from pathlib import Path
@@ -12,7 +13,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import FileResponse, PlainTextResponse, Response
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from app.analysis_store import StoredAnalysis, load_npz
@@ -75,6 +76,12 @@ class SessionOut(BaseModel):
     notes_analysis: list[Any] | None = None
     import_report: dict[str, Any] | None = None
     calibrated_modules: list[str] | None = None
+    timeline: dict[str, Any] | None = None
+
+
+class MarkerIn(BaseModel):
+    t_s: float = Field(ge=0, description="seconds from the start of the recording")
+    label: str = Field(default="marker", min_length=1, max_length=64)
 
 
 def _latest_job(sess: Session) -> Job | None:
@@ -230,7 +237,31 @@ async def attach_full_rate(session_id: str, request: Request, st: State,
 @router.get("/{session_id}", responses=ERRORS)
 def get_session(session_id: str, st: State, who: CurrentPrincipal) -> SessionOut:
     with st.db.session() as s:
-        return _out(_session(s, session_id), detail=True)
+        sess = _session(s, session_id)
+        out = _out(sess, detail=True)
+        events = list(sess.events or [])
+        ready = sess.analysis is not None
+    if ready:
+        stored = _analysis(st, session_id)
+        t = stored.time_s
+        out.timeline = {"t0": float(t[0]) if t.size else 0.0,
+                        "t1": float(t[-1]) if t.size else 0.0,
+                        "still_periods": stored.still_periods_s.round(3).tolist(),
+                        "events": events}
+    return out
+
+
+@router.post("/{session_id}/markers", status_code=201, responses=ERRORS)
+def add_marker(session_id: str, body: MarkerIn, st: State, who: CurrentPrincipal
+               ) -> dict[str, Any]:
+    """An event marker at a time of the recording (heel strike seen on video, a stumble)."""
+    with st.db.session() as s:
+        sess = _session(s, session_id)
+        events = sorted([*(sess.events or []), {"t_s": round(body.t_s, 4),
+                                                "label": body.label, "by": who.id}],
+                        key=lambda e: e["t_s"])
+        sess.events = events  # a new list: JSON columns track assignment, not mutation
+    return {"events": events}
 
 
 @router.delete("/{session_id}", status_code=204, responses=ERRORS)
@@ -258,10 +289,12 @@ def _stored_analysis(path: str, sha256: str) -> StoredAnalysis:
 
 
 @lru_cache(maxsize=128)
-def _series_cached(path: str, sha256: str, kind: str, max_points: int) -> dict[str, Any]:
+def _series_cached(path: str, sha256: str, kind: str, max_points: int,
+                   t_range: tuple[float, float] | None = None) -> dict[str, Any]:
     from app.series import stored_series_payload
 
-    return stored_series_payload(_stored_analysis(path, sha256), kind, max_points=max_points)
+    return stored_series_payload(_stored_analysis(path, sha256), kind, max_points=max_points,
+                                 t_range=t_range)
 
 
 def _analysis(st: AppState, session_id: str) -> StoredAnalysis:
@@ -272,16 +305,28 @@ def _artifact_bytes(st: AppState, session_id: str, kind: str) -> bytes:
     return Path(_artifact_ref(st, session_id, kind)[0]).read_bytes()
 
 
-SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory"]
+SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory",
+                     "reference_euler", "reference_joints", "reference_segments"]
 
 
 @router.get("/{session_id}/series", responses=ERRORS)
 def get_series(session_id: str, st: State, who: CurrentPrincipal,
                kind: SeriesKind = "joints",
-               max_points: Annotated[int, Query(ge=10, le=200_000)] = 2000) -> dict[str, Any]:
-    """Time series, decimated to ``max_points`` per series with each bucket's min and max."""
+               max_points: Annotated[int, Query(ge=10, le=200_000)] = 2000,
+               t0: Annotated[float | None, Query(description="zoom window start, s")] = None,
+               t1: Annotated[float | None, Query(description="zoom window end, s")] = None
+               ) -> dict[str, Any]:
+    """Time series, decimated to ``max_points`` per series with each bucket's min and max;
+    with ``t0``/``t1`` only that window, decimated afresh (zooming in shows detail)."""
     path, sha = _artifact_ref(st, session_id, "analysis")
-    return _series_cached(path, sha, kind, max_points)
+    if t0 is None and t1 is None:
+        return _series_cached(path, sha, kind, max_points)
+    lo = -math.inf if t0 is None else t0
+    hi = math.inf if t1 is None else t1
+    if not lo <= hi:
+        raise ApiError(422, "bad_window", f"t0 ({t0}) must not be after t1 ({t1})")
+    # zoom windows are many and each is asked once: rounded to 1 ms so pans reuse entries
+    return _series_cached(path, sha, kind, max_points, (round(lo, 3), round(hi, 3)))
 
 
 @router.get("/{session_id}/agreement", responses=ERRORS)

@@ -1,0 +1,276 @@
+"""The 3D view's doors: open a viewer, steer it, and the only way to its viser server.
+
+A viewer (``app.viewer.Viewer``) is one viser server on 127.0.0.1 bound to one principal and
+one session. The page asks for one (``POST …/viewer``), embeds ``/viser/<id>/`` as a
+same-origin iframe — viser's own client page from the installed, pinned package, served here —
+and the client's WebSocket comes back to ``/viser/<id>``, where this proxy checks the Origin
+and the principal before it opens the upstream connection. Client messages asking viser for a
+public share tunnel are dropped here and never reach viser. The page keeps plots and model in
+step through the control WebSocket: it sends the cursor time, the server poses the model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any
+
+import msgspec
+from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from websockets.asyncio.client import connect as ws_connect
+
+from app.auth import CurrentPrincipal, Principal, current_principal, origin_allowed
+from app.errors import ApiError
+from app.main import AppState, state_of
+from app.models import Session
+from app.viewer import RecordedPoses, Viewer, build_playback_html
+
+router = APIRouter(tags=["viewer"])
+State = Annotated[AppState, Depends(state_of)]
+log = logging.getLogger("gaitdash.viewer")
+
+#: client → viser messages that never pass: they ask viser to open a public share tunnel
+BLOCKED_CLIENT_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
+#: frame budget of a standalone playback export (5 min at 25 fps); longer sessions play at a
+#: lower frame rate so the file stays small enough to mail
+EXPORT_MAX_FRAMES = 7500
+EXPORT_FPS = 25.0
+
+
+@lru_cache(maxsize=1)
+def _viser_client_page() -> str:
+    import viser
+
+    return (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text()
+
+
+def _viewer_out(v: Viewer) -> dict[str, Any]:
+    out: dict[str, Any] = {"viewer_id": v.id, "session_id": v.session_id, "live": v.live,
+                           "url": f"/viser/{v.id}/", "control": f"/api/viewers/{v.id}/control",
+                           "ghost_available": v.ghost is not None}
+    if v.poses is not None and len(v.poses.time_s):
+        out |= {"t0": float(v.poses.time_s[0]), "t1": float(v.poses.time_s[-1])}
+    return out
+
+
+def _recorded(st: AppState, session_id: str) -> tuple[RecordedPoses, float | None]:
+    from app.routers.sessions import _analysis
+
+    with st.db.session() as s:
+        sess = s.get(Session, session_id)
+        if sess is None:
+            raise ApiError(404, "not_found", f"no session {session_id}")
+        height = sess.subject.height_m if sess.subject else None
+    stored = _analysis(st, session_id)
+    if not stored.groups.get("segment_quat"):
+        raise ApiError(409, "no_segments", f"session {session_id} has no segment orientations "
+                       "(no common still period or no pelvis module): nothing to draw")
+    return RecordedPoses.from_groups(stored.time_s, stored.groups), height
+
+
+@router.post("/api/sessions/{session_id}/viewer", status_code=201)
+async def open_session_viewer(session_id: str, st: State, who: CurrentPrincipal
+                              ) -> dict[str, Any]:
+    """A 3D viewer of one recorded session, for the asking principal only."""
+    poses, height = await asyncio.to_thread(_recorded, st, session_id)
+    viewer = await asyncio.to_thread(
+        st.viewers.open, lambda: Viewer(who.id, session_id, height_m=height, poses=poses),
+        who.id)
+    return _viewer_out(viewer)
+
+
+@router.post("/api/live/viewer", status_code=201)
+async def open_live_viewer(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    """A 3D viewer that follows the running live capture."""
+    snap = st.live.snapshot if st.live is not None and st.live.active else None
+    if snap is None or snap.session_id is None:
+        raise ApiError(409, "not_running", "no live capture is running")
+    sid = snap.session_id
+    with st.db.session() as s:
+        sess = s.get(Session, sid)
+        height = sess.subject.height_m if sess is not None and sess.subject else None
+    viewer = await asyncio.to_thread(
+        st.viewers.open, lambda: Viewer(who.id, sid, height_m=height, live=True), who.id)
+    return _viewer_out(viewer)
+
+
+def _own_viewer(st: AppState, who: Principal, viewer_id: str) -> Viewer:
+    """The viewer if it exists and belongs to ``who``; one answer for both failures, so ids
+    of other principals' viewers cannot be probed."""
+    viewer = st.viewers.get(viewer_id)
+    if viewer is None or viewer.principal_id != who.id:
+        raise ApiError(404, "no_viewer", "no such viewer (closed, or not yours)")
+    return viewer
+
+
+@router.delete("/api/viewers/{viewer_id}", status_code=204)
+async def close_viewer(viewer_id: str, st: State, who: CurrentPrincipal) -> Response:
+    _own_viewer(st, who, viewer_id)
+    await asyncio.to_thread(st.viewers.close, viewer_id)
+    return Response(status_code=204)
+
+
+@router.get("/viser/{viewer_id}", include_in_schema=False)
+def viser_page_redirect(viewer_id: str, st: State, who: CurrentPrincipal) -> Response:
+    _own_viewer(st, who, viewer_id)
+    return RedirectResponse(f"/viser/{viewer_id}/", status_code=307)
+
+
+@router.get("/viser/{viewer_id}/", include_in_schema=False)
+def viser_page(viewer_id: str, st: State, who: CurrentPrincipal) -> Response:
+    """viser's client page, from the installed package; it connects back to
+    ``/viser/<id>`` (its own URL without the slash)."""
+    _own_viewer(st, who, viewer_id)
+    return HTMLResponse(_viser_client_page(), headers={
+        "X-Frame-Options": "SAMEORIGIN", "Cache-Control": "no-store",
+        "Content-Security-Policy": "frame-ancestors 'self'"})
+
+
+async def _refuse(ws: WebSocket, reason: str) -> None:
+    """Refuse a WebSocket before accepting it: the handshake gets HTTP 403."""
+    log.warning("websocket refused: %s", reason)
+    await ws.close(code=1008, reason=reason)
+
+
+def _viewer_for_socket(ws: WebSocket, viewer_id: str) -> tuple[AppState, Principal,
+                                                                Viewer | None, str]:
+    st: AppState = ws.app.state.gaitdash
+    who = current_principal()
+    if not origin_allowed(ws, st.settings.public_origin):
+        return st, who, None, f"foreign origin {ws.headers.get('origin')!r}"
+    viewer = st.viewers.get(viewer_id)
+    if viewer is None or viewer.principal_id != who.id:
+        return st, who, None, "no such viewer for this principal"
+    return st, who, viewer, ""
+
+
+@router.websocket("/viser/{viewer_id}")
+async def viser_proxy(ws: WebSocket, viewer_id: str) -> None:
+    """Authorised, Origin-checked pipe to the viewer's own viser server."""
+    st, who, viewer, why = _viewer_for_socket(ws, viewer_id)
+    if viewer is None:
+        await _refuse(ws, why)
+        return
+    offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",")
+               if p.strip()]
+    try:
+        upstream = await ws_connect(f"ws://127.0.0.1:{viewer.port}",
+                                    subprotocols=offered or None,  # type: ignore[arg-type]
+                                    max_size=50 * 1024 * 1024, compression=None,
+                                    open_timeout=5)
+    except (OSError, TimeoutError) as e:
+        await _refuse(ws, f"viewer {viewer_id} is not reachable: {e}")
+        return
+    await ws.accept(subprotocol=upstream.subprotocol)
+    st.sockets.add(who, ws)
+    viewer.connections += 1
+    viewer.ever_connected = True
+    decoder = msgspec.msgpack.Decoder()
+
+    async def client_to_viser() -> None:
+        while True:
+            msg = await ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                return
+            data = msg.get("bytes")
+            if data is None:
+                continue  # viser speaks binary only
+            try:
+                kind = decoder.decode(data).get("type")
+            except (msgspec.DecodeError, AttributeError):
+                log.warning("viewer %s: undecodable client message dropped", viewer_id)
+                continue
+            if kind in BLOCKED_CLIENT_MESSAGES:
+                log.warning("viewer %s: %s dropped (no public share tunnels)", viewer_id, kind)
+                continue
+            viewer.last_seen = time.monotonic()
+            await upstream.send(data)
+
+    async def viser_to_client() -> None:
+        async for data in upstream:
+            if isinstance(data, bytes):
+                await ws.send_bytes(data)
+            else:
+                await ws.send_text(data)
+
+    tasks = [asyncio.create_task(client_to_viser()), asyncio.create_task(viser_to_client())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await upstream.close()
+        viewer.connections -= 1
+        viewer.last_seen = time.monotonic()
+        st.sockets.remove(who, ws)
+        with contextlib.suppress(RuntimeError):  # already closed by the client
+            await ws.close()
+
+
+@router.websocket("/api/viewers/{viewer_id}/control")
+async def viewer_control(ws: WebSocket, viewer_id: str) -> None:
+    """The page steers its model: ``{"t": s}`` poses it at a time (answered with the sample
+    time shown), ``{"ghost"|"axes"|"trails": bool}`` toggles layers. Cursor messages that
+    arrive faster than the model is posed are coalesced: only the newest is shown."""
+    st, who, viewer, why = _viewer_for_socket(ws, viewer_id)
+    if viewer is None:
+        await _refuse(ws, why)
+        return
+    await ws.accept()
+    st.sockets.add(who, ws)
+    try:
+        while True:
+            try:
+                msg = json.loads(await ws.receive_text())
+                if not isinstance(msg, dict):
+                    raise ValueError("not an object")
+            except ValueError as e:
+                await ws.send_json({"error": f"bad control message: {e}"})
+                continue
+            toggles = {k: bool(msg[k]) for k in ("ghost", "axes", "trails") if k in msg}
+            if toggles:
+                await asyncio.to_thread(viewer.set_toggles, **toggles)
+            if "t" in msg:
+                try:
+                    t = float(msg["t"])
+                except (TypeError, ValueError):
+                    await ws.send_json({"error": "t must be a number (seconds)"})
+                    continue
+                shown = viewer.show_time(t)
+                viewer.last_seen = time.monotonic()
+                await ws.send_json({"t": shown})
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        st.sockets.remove(who, ws)
+
+
+@router.get("/api/sessions/{session_id}/export/playback.html")
+async def export_playback(session_id: str, st: State, who: CurrentPrincipal,
+                          t0: Annotated[float | None, Query()] = None,
+                          t1: Annotated[float | None, Query()] = None) -> Response:
+    """The session's 3D playback as one HTML file that plays offline (viser's scene
+    serializer with its client embedded). ``t0``/``t1`` export a window."""
+    poses, height = await asyncio.to_thread(_recorded, st, session_id)
+    ts = poses.time_s
+    lo = float(ts[0]) if t0 is None else t0
+    hi = float(ts[-1]) if t1 is None else t1
+    keep = (ts >= lo) & (ts <= hi)
+    if keep.sum() < 2:
+        raise ApiError(422, "bad_window", f"no samples between {lo} and {hi} s")
+    window = RecordedPoses(ts[keep], *({s: q[keep] for s, q in group.items()} for group in (
+        poses.segment_quat, poses.sensor_quat, poses.reference_segment_quat,
+        poses.trajectories)))
+    span = float(window.time_s[-1] - window.time_s[0])
+    fps = min(EXPORT_FPS, EXPORT_MAX_FRAMES / max(span, 1e-9))
+    html = await asyncio.to_thread(build_playback_html, window, height, fps=fps,
+                                   title=f"gaitdash — session {session_id}")
+    return HTMLResponse(html, headers={
+        "Content-Disposition": f'attachment; filename="{session_id}-playback.html"'})
