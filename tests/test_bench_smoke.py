@@ -246,3 +246,11 @@ def test_server_main_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert "upload → analysed, binary capture" in out and "upload → analysed, CSV" in out
     assert "10 clients + uploads: median" in out and "p99" in out
     assert "20 requests (10 × 2)" in out
+
+
+def test_viewer_bench_quick(capsys: pytest.CaptureFixture[str]) -> None:
+    from bench import viewer
+
+    assert viewer.main(["--seconds", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "per extra viewer: gaitdash" in out and "bare viser" in out
