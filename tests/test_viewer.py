@@ -300,3 +300,30 @@ def test_playback_export_is_one_offline_html_file(app_client: Any) -> None:
     assert "http://" not in html.replace("http://www.w3.org", "")  # nothing fetched remotely
     assert client.get(f"/api/sessions/{sid}/export/playback.html",
                       params={"t0": 50, "t1": 60}).status_code == 422
+
+
+def test_a_live_viewer_follows_the_emulated_suit(tmp_path: Path) -> None:
+    with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
+        assert c.post("/api/live/viewer").status_code == 409  # nothing to follow yet
+        assert c.post("/api/live/start", json={}).status_code == 201
+        time.sleep(1.0)
+        v = c.post("/api/live/viewer").json()
+        assert v["live"] and "t0" not in v
+
+        async def watch() -> list[dict[str, Any]]:
+            msgs: list[dict[str, Any]] = []
+            async with websockets.connect(srv.ws_url + v["url"].rstrip("/"),
+                                          subprotocols=[VISER_PROTOCOL],  # type: ignore[list-item]
+                                          origin=srv.url, max_size=None) as vs:
+                end = time.monotonic() + 3.0
+                while time.monotonic() < end:
+                    with contextlib.suppress(TimeoutError):
+                        msgs.extend(decode_viser_frame(await asyncio.wait_for(vs.recv(), 0.5)))
+            return msgs
+
+        msgs = asyncio.run(watch())
+        thigh = [m["wxyz"] for m in msgs if m["type"] == "SetOrientationMessage"
+                 and m["name"] == "/body/left_thigh"]
+        c.post("/api/live/stop")
+    # the emulator walks: ≥ 20 distinct poses in 3 s (40 frames/s arrive, ≤ 60 Hz posing)
+    assert len({tuple(np.round(q, 5)) for q in thigh}) >= 20, len(thigh)
