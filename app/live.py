@@ -16,6 +16,7 @@ import logging
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,7 @@ class LiveManager:
         self._recent: deque[Any] = deque(maxlen=256)  # ≈ 6 s at 40 Hz, for the check
         self._config: Any = None
         self._calibrations: dict[str, Any] = {}
+        self._calibration_capture: Any = None  # a guided figure-eight in progress
 
     @property
     def active(self) -> bool:
@@ -123,6 +125,9 @@ class LiveManager:
             self._recent.extend(data)
             self._config = next((f.config for f in frames if hasattr(f, "config")),
                                 self._config)
+            capture = self._calibration_capture
+            if capture is not None:
+                capture.push(frames)
             try:
                 state = self._fusion.push(frames)
             except Exception:  # a bad chunk must not end the capture; the journal has it
@@ -179,6 +184,7 @@ class LiveManager:
                                    "max_rotation_rad_s": round(motion, 3),
                                    "field_norm_uT": None if mag is None else round(mag, 2)}
             cal = self._calibrations.get(sig.module)
+            warnings: list[str] = []
             if cal is not None and sig.mag is not None:
                 from fusion.calibration import check_field
 
@@ -186,6 +192,7 @@ class LiveManager:
                                        acc_valid=sig.acc_valid)
                 out["modules"][seg]["field_check"] = warnings
                 problems.extend(warnings)
+            out["modules"][seg]["calibration"] = _calibration_state(cal, warnings)
             if abs(g - 9.81) > 0.5:
                 problems.append(f"{sig.module} ({seg}): |acc| {g:.2f} m/s² is not gravity")
             if not still:
@@ -195,6 +202,43 @@ class LiveManager:
         out["problems"] = problems
         out["ready"] = not problems and stats.state == "open"
         return out
+
+    # ------------------------------------------------------- guided figure-eight calibration
+
+    def start_calibration(self, module: str) -> None:
+        """Collect ``module``'s frames from now on for its figure-eight (one at a time)."""
+        from hardware.calibration_capture import CalibrationCapture
+
+        if self._link is None:
+            raise RuntimeError("no live capture is running")
+        capture = CalibrationCapture(module)
+        if self._config is not None:  # the link's configuration frame came before
+            from hardware.frames import ConfigFrame
+
+            capture.push([ConfigFrame(seq=0, timestamp_us=0, config=self._config)])
+        self._calibration_capture = capture
+
+    def calibration_progress(self) -> dict[str, Any]:
+        capture = self._calibration_capture
+        if capture is None:
+            raise RuntimeError("no calibration capture is running")
+        p = capture.progress()
+        return {"module": capture.module, "seconds": round(p.seconds, 1),
+                "mag_samples": p.mag_samples, "octants_covered": p.octants_covered,
+                "enough": p.enough}
+
+    def finish_calibration(self) -> Any:
+        """Fit the record from the captured figure-eight (ValueError if it cannot be fitted);
+        the capture ends either way."""
+        capture, self._calibration_capture = self._calibration_capture, None
+        if capture is None:
+            raise RuntimeError("no calibration capture is running")
+        record = capture.finish()
+        self._calibrations[record.module] = record  # the live fusion's next sessions use it
+        return record
+
+    def cancel_calibration(self) -> None:
+        self._calibration_capture = None
 
     def stop(self) -> str:
         """Stop the link, turn the journal into a stored session and queue its analysis."""
@@ -214,6 +258,31 @@ class LiveManager:
                 sess.state = "finalising"
         finalise_journal(self.st, session_id, final_state=None)
         return session_id
+
+
+#: a calibration older than this is "stale": the suit's hard iron drifts (batteries, mounts)
+CALIBRATION_STALE_DAYS = 30
+
+
+def _calibration_state(cal: Any, field_warnings: list[str]) -> str:
+    """"missing", "stale" (old, or today's field disagrees with it) or "ok": the live view
+    offers the guided figure-eight for the first two."""
+    if cal is None:
+        return "missing"
+    created = getattr(cal, "created", None)
+    if field_warnings:
+        return "stale"
+    if isinstance(created, str):
+        try:
+            created = datetime.fromisoformat(created)
+        except ValueError:
+            return "stale"
+    if isinstance(created, datetime):
+        if created.tzinfo is None:
+            created = created.replace(tzinfo=UTC)
+        if datetime.now(UTC) - created > timedelta(days=CALIBRATION_STALE_DAYS):
+            return "stale"
+    return "ok"
 
 
 def _journal(st: Any, session_id: str) -> Path:

@@ -137,3 +137,42 @@ def test_a_device_full_rate_recording_attaches_to_its_live_session(tmp_path: Pat
                                                                "max_points": 100000}).json()
         n = len(series["series"]["pelvis"]["time_s"])
         assert n == rec.modules["pelvis"].n_samples  # the 200 Hz samples, not the 40 Hz ones
+
+
+def test_guided_figure_eight_calibration_through_the_live_link(tmp_path: Path) -> None:
+    """One module turned through a figure-eight (the synthetic lab's, played by an emulator
+    on a pty): progress reaches "enough", finishing stores the module's record, and the
+    check reports it; without a capture, or on a still module, the errors say what to do."""
+    from fusion.synthetic.protocols import figure_eight
+    from hardware.emulator import Emulator
+
+    emu = Emulator(mode="at", recording=figure_eight(0, "M3").recording,
+                   link=tmp_path / "fig8.tty", register=False)
+    emu.start()
+    try:
+        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv, \
+                srv.client() as c:
+            assert c.post("/api/live/calibration", json={"module": "M3"}).status_code == 409
+            assert c.post("/api/live/start", json={}).status_code == 201
+            assert c.get("/api/live/calibration").status_code == 409  # none started
+            assert c.post("/api/live/calibration", json={"module": "M9"}).status_code == 422
+            time.sleep(1.0)
+            check = c.get("/api/live/check").json()
+            assert check["modules"]["left_shank"]["calibration"] == "missing"
+            assert c.post("/api/live/calibration", json={"module": "M3"}).status_code == 201
+            deadline = time.monotonic() + 60
+            progress = c.get("/api/live/calibration").json()
+            while not progress["enough"]:
+                assert time.monotonic() < deadline, progress
+                time.sleep(0.5)
+                progress = c.get("/api/live/calibration").json()
+            assert progress["octants_covered"] == 8 and progress["module"] == "M3"
+            done = c.post("/api/live/calibration/finish")
+            assert done.status_code == 200, done.text
+            assert done.json()["coverage"] >= 0.9 and done.json()["residual"] < 0.05
+            modules = {m["module_code"]: m for m in c.get("/api/modules").json()}
+            assert modules["M3"]["calibration"]["source"] == "figure-eight capture"
+            assert c.post("/api/live/calibration/finish").status_code == 409  # it ended
+            c.post("/api/live/stop")
+    finally:
+        emu.stop()

@@ -6,7 +6,7 @@ import asyncio
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, Query, Response, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
@@ -84,6 +84,55 @@ def live_marker(body: MarkerIn, st: State, who: CurrentPrincipal) -> dict[str, A
             raise ApiError(404, "not_found", f"no session {snap.session_id}")
         sess.events = [*(sess.events or []), event]
     return event
+
+
+class CalibrationIn(BaseModel):
+    module: str = Field(pattern="^M[1-7]$", description="the module to turn: M1 … M7")
+
+
+@router.post("/calibration", status_code=201)
+def start_calibration(body: CalibrationIn, st: State, who: CurrentPrincipal
+                      ) -> dict[str, Any]:
+    """Start a guided figure-eight of one module: turn it through every direction, starting
+    and ending still, while the others rest; poll the progress, then finish."""
+    try:
+        _manager(st).start_calibration(body.module)
+        return dict(_manager(st).calibration_progress())
+    except RuntimeError as e:
+        raise ApiError(409, "not_running", str(e)) from e
+
+
+@router.get("/calibration")
+def calibration_progress(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    """Seconds captured, fresh field samples and octants visited (all 8 and ≥ 300 samples:
+    ``enough``)."""
+    try:
+        return dict(_manager(st).calibration_progress())
+    except RuntimeError as e:
+        raise ApiError(409, "no_calibration", str(e)) from e
+
+
+@router.post("/calibration/finish")
+def finish_calibration(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+    """Fit and store the module's calibration record (hard/soft iron, dip, gyro offset)."""
+    from app.routers.modules import store_calibration
+
+    try:
+        record = _manager(st).finish_calibration()
+    except RuntimeError as e:
+        raise ApiError(409, "no_calibration", str(e)) from e
+    except ValueError as e:
+        raise ApiError(422, "calibration_failed", f"the figure-eight could not be fitted: {e}"
+                       " — turn the module through more directions and try again") from e
+    stored = store_calibration(st, record)
+    return {"module": record.module, "residual": record.residual,
+            "coverage": record.coverage, "calibrated_at": stored.calibrated_at}
+
+
+@router.delete("/calibration", status_code=204)
+def cancel_calibration(st: State, who: CurrentPrincipal) -> Response:
+    _manager(st).cancel_calibration()
+    return Response(status_code=204)
 
 
 @router.get("/check")

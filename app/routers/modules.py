@@ -56,12 +56,17 @@ def put_calibration(module_code: str, record: dict[str, Any], st: State,
     if parsed.module != module_code:
         raise ApiError(422, "bad_calibration", f"the record is for {parsed.module}, "
                        f"not {module_code}")
+    return store_calibration(st, parsed)
+
+
+def store_calibration(st: AppState, record: CalibrationRecord) -> ModuleOut:
+    """Make ``record`` its module's newest calibration (used by every later session)."""
     with st.db.session() as s:
-        m = s.scalar(select(Module).where(Module.module_code == module_code))
+        m = s.scalar(select(Module).where(Module.module_code == record.module))
         if m is None:
-            m = Module(module_code=module_code)
+            m = Module(module_code=record.module)
             s.add(m)
-        m.calibration = parsed.to_dict()
+        m.calibration = record.to_dict()
         m.calibrated_at = utcnow()
         s.flush()
         return _out(m)
