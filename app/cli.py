@@ -1,5 +1,7 @@
-"""The ``gaitdash`` command. For now: ``gaitdash demo`` (also the default) analyses the built-in
-synthetic walk and prints the per-segment table; the dashboard server comes with later issues.
+"""The ``gaitdash`` command. With no arguments: the dashboard on http://127.0.0.1:8000 with the
+demo session and the device emulator as the live source (``serve --emulator``), so a fresh
+install shows everything without hardware. ``gaitdash demo`` prints the analysis table of the
+built-in synthetic walk; ``serve``, ``emulate`` and ``data`` are the parts on their own.
 """
 
 from __future__ import annotations
@@ -108,8 +110,8 @@ def _serve(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"gaitdash serve: {e}", file=sys.stderr)
         return 2
-    print(f"gaitdash serving on http://{settings.host}:{settings.port}  "
-          f"(data: {settings.data_dir})", flush=True)
+    print(f"gaitdash dashboard: open http://{settings.host}:{settings.port}/ in a browser  "
+          f"(data: {settings.data_dir}; API docs at /docs; Ctrl-C stops)", flush=True)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, workers=1,
                 log_level=args.log_level)
     return 0
@@ -162,7 +164,7 @@ def _data(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gaitdash", description=__doc__)
     sub = p.add_subparsers(dest="command")
-    demo = sub.add_parser("demo", help="analyse the built-in synthetic walk (default)")
+    demo = sub.add_parser("demo", help="analyse the built-in synthetic walk, print the table")
     demo.add_argument("--profile", default="clean", choices=["ideal", "clean", "paper_hardware"])
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)
@@ -244,8 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command is None:
-        args = parser.parse_args(["demo", *(argv or [])])
+    if args.command is None:  # the dashboard, demo session and emulated suit included
+        args = parser.parse_args(["serve", "--emulator", *(argv or [])])
     return int(args.func(args))
 
 

@@ -80,6 +80,12 @@ class LiveManager:
         return self._link is not None
 
     @property
+    def session_id(self) -> str | None:
+        """The running capture's session (None when stopped): the snapshot names it only
+        once its first frame has been fused."""
+        return self._session_id
+
+    @property
     def snapshot(self) -> LiveSnapshot:
         return self._snapshot
 

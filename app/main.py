@@ -127,4 +127,6 @@ def create_app(settings: Settings) -> FastAPI:
     app.include_router(subjects.router)
     app.include_router(sessions.router)
     app.include_router(viewer.router)
+    from app.routers import ui
+    app.include_router(ui.router)
     return app

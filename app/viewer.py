@@ -147,6 +147,7 @@ class Viewer:
     def _build(self) -> None:
         srv = self.server
         srv.gui.configure_theme(show_logo=False, show_share_button=False)
+        srv.gui.main_panel.minimize()  # its panel would cover half the model in the page
         srv.scene.set_up_direction("+z")
         srv.initial_camera.position = (1.6, -2.6, 1.3)
         srv.initial_camera.look_at = (0.0, 0.0, 0.55 * self.dims.hip_height_m)

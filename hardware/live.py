@@ -5,6 +5,9 @@ integration). The first ``settle_s`` of frames are held back: if the suit is sti
 protocol's upright start), they give Eq. 1's gyro offset, each module's starting orientation
 and the chain's sensor-to-segment alignment, exactly as the batch analysis takes them from its
 initial still period; then the held frames and every later one are filtered as they come.
+A capture that starts while the patient moves has no alignment yet: it is made the next time
+every module rests for ``settle_s`` (the upright stand the protocol asks for), from the
+filtered orientations at that moment; until then there are orientations but no joint angles.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from fusion import (
     segment_orientations,
 )
 from fusion.chain import ChainAlignment
+from fusion.conventions import GRAVITY_M_S2
 from fusion.recording import ModuleSignals
 from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
@@ -30,6 +34,11 @@ from hardware.decoded import frames_to_recording
 from hardware.frames import ConfigFrame, DataFrame, DeviceConfig, Frame
 
 __all__ = ["LiveFusion", "LiveState"]
+
+#: rest for the late alignment: no rotation faster than this in any frame (≈ 6 °/s) …
+STILL_GYRO_RAD_S = 0.1
+#: … and specific force within this of gravity (quiet standing sways far less)
+STILL_ACC_M_S2 = 0.5
 
 
 @dataclass(frozen=True)
@@ -63,6 +72,7 @@ class LiveFusion:
         self._filters: dict[str, DoubleStageFilter] = {}
         self._last_time: dict[str, float] = {}
         self._alignment: ChainAlignment | None = None
+        self._still_since: float | None = None
         self._state = LiveState(float("nan"), {}, {}, {}, False)
 
     @property
@@ -124,6 +134,32 @@ class LiveFusion:
         if "pelvis" in q0 and len(q0) == len(self._filters):
             self._alignment = align_chain({s: q[None, :] for s, q in q0.items()}, (0, 1))
 
+    def _align_when_still(self, frames: Sequence[DataFrame],
+                          sensor: Mapping[str, FloatArray]) -> None:
+        """Align the chain once every module has rested for ``settle_s`` (no rotation above
+        ``STILL_GYRO_RAD_S``, specific force within ``STILL_ACC_M_S2`` of gravity)."""
+        if "pelvis" not in sensor or len(sensor) != len(self._filters):
+            return
+        sigs = self._signals(frames)
+        frame_s = self.config.stream_divider / self.config.sample_rate_hz  # type: ignore[union-attr]
+        still = True
+        t0 = t1 = float("nan")
+        for sig in sigs.values():
+            if sig.gyr_increment_rad is None or sig.vel_increment_m_s is None:
+                return
+            rate = np.linalg.norm(sig.gyr_increment_rad, axis=1) / frame_s
+            acc = np.linalg.norm(sig.vel_increment_m_s, axis=1) / frame_s
+            still &= bool(np.nanmax(rate) < STILL_GYRO_RAD_S
+                          and np.nanmax(np.abs(acc - GRAVITY_M_S2)) < STILL_ACC_M_S2)
+            t0, t1 = float(sig.time_s[0]), float(sig.time_s[-1])
+        if not still:
+            self._still_since = None
+            return
+        if self._still_since is None:
+            self._still_since = t0
+        if t1 - self._still_since >= self.settle_s:
+            self._alignment = align_chain({s: q[None, :] for s, q in sensor.items()}, (0, 1))
+
     def _run(self, frames: Sequence[DataFrame]) -> LiveState:
         assert self.config is not None
         frame_s = self.config.stream_divider / self.config.sample_rate_hz
@@ -143,6 +179,8 @@ class LiveFusion:
                             mag_valid=sig.mag_valid)
             sensor[seg] = q[-1]
             t_last = float(sig.time_s[-1])
+        if self._alignment is None:
+            self._align_when_still(frames, sensor)
         segs = segment_orientations(sensor, self._alignment) if self._alignment else {}
         angles = joint_angles(segs) if segs else {}
         self._state = LiveState(t_last, sensor, segs, angles, True)

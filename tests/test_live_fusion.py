@@ -176,3 +176,30 @@ def test_calibration_capture_of_a_figure_eight() -> None:
     assert record.gyro_offset_rad_s is not None
     np.testing.assert_allclose(record.gyro_offset_rad_s, truth.gyro_bias_rad_s[seg],
                                atol=np.radians(0.05))
+
+
+def test_a_capture_started_mid_walk_aligns_at_the_next_stand() -> None:
+    """Connected while the patient walks: orientations at once, joint angles only after the
+    next upright rest — and then they agree with the batch analysis of the same samples (whose
+    alignment came from the initial stand: the difference is the stance, not the fusion)."""
+    frames = through_the_wire(list(device_stream(walk().recording, default_config("at"),
+                                                 loop=False)))
+    config = next(f for f in frames if isinstance(f, ConfigFrame))
+    data = [f for f in frames if isinstance(f, DataFrame)]
+    start = next(i for i, f in enumerate(data) if f.timestamp_us - data[0].timestamp_us > 4e6)
+    fusion = LiveFusion(cals())
+    fusion.push([config])
+    first_angles_t = None
+    times, angles = [], []
+    for f in data[start:]:
+        state = fusion.push([f])
+        if state.joint_angles_deg:
+            first_angles_t = first_angles_t or state.time_s
+            times.append(state.time_s)
+            angles.append(state.joint_angles_deg["right_knee"])
+    still_end = walk().recording.modules["pelvis"].time_s[-1] - 3.0  # the final stand begins
+    assert first_angles_t is not None, "never aligned"
+    assert still_end < first_angles_t < still_end + 2.0, (still_end, first_angles_t)
+    idx = sample_index(np.array(times))
+    err = np.array(angles) - full_rate().joint_angles_deg["right_knee"][idx]
+    assert np.all(np.sqrt(np.mean(err**2, axis=0)) < 1.0)  # measured 0.34° (flexion)

@@ -88,10 +88,9 @@ async def open_session_viewer(session_id: str, st: State, who: CurrentPrincipal
 @router.post("/api/live/viewer", status_code=201)
 async def open_live_viewer(st: State, who: CurrentPrincipal) -> dict[str, Any]:
     """A 3D viewer that follows the running live capture."""
-    snap = st.live.snapshot if st.live is not None and st.live.active else None
-    if snap is None or snap.session_id is None:
+    sid = st.live.session_id if st.live is not None and st.live.active else None
+    if sid is None:
         raise ApiError(409, "not_running", "no live capture is running")
-    sid = snap.session_id
     with st.db.session() as s:
         sess = s.get(Session, sid)
         height = sess.subject.height_m if sess is not None and sess.subject else None

@@ -1,0 +1,248 @@
+// The live view: link health always in sight, the pre-recording check, the 3D model that
+// follows the patient, the last 10 s of the six joints, recording start/stop and markers.
+import { getJSON, postJSON } from "./api.js";
+import { h } from "./dom.js";
+import { JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label } from "./conventions.js";
+import { draw, timeLayout, purge, isDrawn } from "./plots.js";
+import { Viewer } from "./viewer.js";
+import { renderCheck } from "./live_check.js";
+
+const DISPLAY_HZ = 20;
+const WINDOW_S = 10;
+const MAX_POINTS = WINDOW_S * DISPLAY_HZ + 10;
+const LINK_TIMEOUT_MS = 1000;
+
+export function mountLive(root) {
+  let alive = true;
+  let running = false;
+  let sessionId = null;
+  let calibrated = null;
+  let ws = null;
+  let lastMsg = 0;
+  let lastLink = null;
+  let lastTick = -1;
+  let buffer = [];
+  let viewer = null;
+  let pollTimer = 0;
+  let generation = 0;  // bumped by start/stop: a poll begun before them is stale
+  let socketTimer = 0;
+
+  const link = h("div", { id: "live-link", class: "link-bar", role: "region", "aria-label": "Link health" });
+  const check = h("section", { id: "live-check", class: "card check-card" }, h("p", { class: "muted" }, "Checking…"));
+  const subject = h("input", { type: "text", id: "live-subject", placeholder: "subject code", size: 12 });
+  const connect = h("button", { id: "live-connect", class: "button primary", type: "button" }, "Connect and record");
+  const stop = h("button", { id: "live-stop", class: "button danger", type: "button", hidden: true }, "■ Stop recording");
+  const markLabel = h("input", { type: "text", id: "live-marker-label", value: "event", size: 10, "aria-label": "Marker label" });
+  const mark = h("button", { id: "live-marker", class: "button", type: "button", disabled: true }, "+ Marker");
+  const msg = h("span", { id: "live-status", role: "status", "aria-live": "polite" });
+  const viewerBox = h("div", { class: "viewer-box live-viewer" },
+    h("div", { class: "viewer-placeholder" }, "The 3D view opens when the suit is connected."));
+  const plots = {};
+  const plotGrid = h("div", { class: "live-plots" },
+    h("div", { class: "col-head side-left" }, "Left"), h("div", { class: "col-head side-right" }, "Right"),
+    ["hip", "knee", "ankle"].flatMap((k) => ["left", "right"].map((side) => {
+      const j = `${side}_${k}`;
+      plots[j] = h("div", { class: "live-plot", "data-joint": j });
+      return h("figure", { class: `plot-cell side-${side}` }, h("figcaption", {}, h("strong", {}, label(j)),
+        ` — ${columnsOf(j).map((c) => COLUMN_LABEL[c]).join(" / ")} (deg), last ${WINDOW_S} s`), plots[j]);
+    })));
+  const plotNote = h("p", { class: "muted small", id: "live-plot-note" });
+
+  root.append(h("div", { class: "page live-page" },
+    link,
+    h("div", { class: "live-controls" }, h("label", {}, "Subject ", subject), connect, stop,
+      h("span", { class: "marker-group" }, markLabel, mark), msg),
+    h("div", { class: "live-grid" }, check,
+      h("section", { class: "live-3d" }, viewerBox,
+        h("p", { class: "caption" }, "The model follows the patient by itself. Left blue, right red.")),
+      h("section", { class: "live-plot-section" }, plotNote, plotGrid))));
+
+  // ---- link health: redrawn on every message and by a watchdog, so silence shows as loss
+  function renderLink() {
+    const silent = performance.now() - lastMsg > LINK_TIMEOUT_MS;
+    const l = lastLink || {};
+    const lost = running && (silent || l.state !== "open");
+    link.className = `link-bar ${lost ? "lost" : running ? "good" : "idle"}`;
+    const item = (k, v, idAttr) => h("span", { class: "link-item", id: idAttr }, h("span", { class: "muted" }, `${k} `), v);
+    link.replaceChildren(...[
+      h("strong", { class: "link-state" }, lost ? "LINK LOST" : running ? "LINK OK" : "not connected"),
+      item("link", l.state || "—"),
+      item("frames/s", Number.isFinite(l.frames_per_s) ? l.frames_per_s.toFixed(1) : "—", "live-frames"),
+      item("dropped frames", l.dropped_frames ?? "—"), item("CRC errors", l.crc_errors ?? "—"),
+      item("reconnects", l.reconnects ?? "—"),
+      lost && silent && lastMsg ? item("no data for", `${((performance.now() - lastMsg) / 1000).toFixed(1)} s`) : null,
+    ].filter(Boolean));
+  }
+
+  // ---- WebSocket: ack every message, or the server sends no more
+  function openSocket() {
+    if (!alive) return;
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    ws = new WebSocket(`${proto}//${location.host}/api/live/ws?display_hz=${DISPLAY_HZ}`);
+    ws.onmessage = (ev) => {
+      ws.send("ack");
+      let m;
+      try { m = JSON.parse(ev.data); } catch { return; }
+      if (!m.link) return;  // no capture yet: nothing but the tick
+      lastMsg = performance.now();
+      lastLink = m.link;
+      if (m.session_id) sessionId = m.session_id;
+      // a new capture starts a new picture (the first messages may still carry the old one)
+      if (m.session_id !== plotSession) { plotSession = m.session_id; buffer = []; resetPlots(); }
+      if (running && m.tick !== lastTick && m.joints && Object.keys(m.joints).length) {
+        lastTick = m.tick;
+        buffer.push(m);
+      }
+    };
+    ws.onclose = () => { ws = null; if (alive) socketTimer = setTimeout(openSocket, 1000); };
+  }
+
+  // ---- rolling plots: batched extendTraces at 10 Hz, maxPoints keeps the last 10 s
+  async function initPlots() {
+    await Promise.all(JOINTS.map((j) => draw(plots[j], columnsOf(j).map((c, i) => ({
+      type: "scatter", mode: "lines", x: [], y: [], name: COLUMN_LABEL[c],
+      line: { color: colourOf(j), width: i === 0 ? 2 : 1.4, dash: COLUMN_DASH[i] },
+      hovertemplate: "%{y:.1f}°" })), { ...timeLayout({ xTitle: j.endsWith("ankle") ? "time (s)" : "",
+      range: [0, WINDOW_S], height: undefined }), shapes: [] })));
+  }
+  let pointCount = 0;
+  let plotSession = null;
+  function resetPlots() {
+    pointCount = 0;
+    for (const j of JOINTS) {
+      if (!isDrawn(plots[j])) continue;
+      const n = plots[j].data.length;
+      window.Plotly.restyle(plots[j], { x: Array.from({ length: n }, () => []),
+        y: Array.from({ length: n }, () => []) });
+      plots[j].dataset.points = "0";
+    }
+  }
+  function flush() {
+    if (!buffer.length || !window.Plotly) return;
+    const msgs = buffer;
+    buffer = [];
+    const tEnd = msgs[msgs.length - 1].time_s;
+    pointCount = Math.min(MAX_POINTS, pointCount + msgs.length);
+    for (const j of JOINTS) {
+      if (!isDrawn(plots[j])) continue;
+      const cols = columnsOf(j);
+      const x = cols.map(() => msgs.map((m) => m.time_s));
+      const y = cols.map((_, i) => msgs.map((m) => (m.joints[j] ? m.joints[j][i] : null)));
+      window.Plotly.extendTraces(plots[j], { x, y }, cols.map((_, i) => i), MAX_POINTS);
+      // always exactly the last 10 s, whatever the points' spacing
+      window.Plotly.relayout(plots[j], { "xaxis.range": [tEnd - WINDOW_S, tEnd] });
+      plots[j].dataset.points = String(pointCount * cols.length);
+    }
+    plotNote.textContent = "";
+  }
+
+  // ---- check + state: /api/live/status says whether a capture runs (the check answers 409
+  // otherwise, which the browser would log as an error every second)
+  async function poll() {
+    if (!alive) return;
+    const gen = generation;
+    try {
+      const st = await getJSON("/api/live/status");
+      if (gen !== generation) throw new Error("stale");
+      if (st.session_id) sessionId = st.session_id;
+      if (st.link) lastLink = { ...lastLink, ...st.link };
+      setRunning(Boolean(st.active));
+      if (st.active) {
+        if (calibrated === null && sessionId) loadCalibration();
+        const c = await getJSON("/api/live/check");
+        if (gen === generation) renderCheck(check, c, calibrated);
+      } else {
+        check.replaceChildren(h("h2", {}, "Pre-recording check"),
+          h("p", {}, "The suit is not connected. Put the modules on, switch them on, then "
+            + "press “Connect and record”."));
+      }
+    } catch (e) {
+      if (e.status !== 409 && e.message !== "stale") {  // 409: stopped between the two requests; next poll says so
+        check.replaceChildren(h("h2", {}, "Pre-recording check"),
+          h("p", { class: "error-text" }, `Check not available: ${e.message}`));
+      }
+    }
+    if (alive) pollTimer = setTimeout(poll, 1000);
+  }
+
+  // the scene may not exist for a moment after the start: retry while the capture runs
+  async function openViewer() {
+    viewer = new Viewer(viewerBox, "/api/live/viewer");
+    const mine = viewer;
+    if (!(await mine.open()) && running && viewer === mine && alive) {
+      mine.close(); viewer = null;
+      setTimeout(() => { if (running && !viewer && alive) openViewer(); }, 2000);
+    }
+  }
+
+  async function loadCalibration() {
+    try {
+      const s = await getJSON(`/api/sessions/${sessionId}`);
+      calibrated = s.calibrated_modules || [];
+    } catch { calibrated = null; }
+  }
+
+  function setRunning(on) {
+    if (on === running) return;
+    running = on;
+    connect.hidden = on; stop.hidden = !on; mark.disabled = !on; subject.disabled = on;
+    if (on) {
+      plotNote.textContent = "Joint angles appear once the subject has stood still for the alignment.";
+      if (!viewer) openViewer();
+    } else if (viewer) {
+      viewer.close(); viewer = null;
+      viewerBox.replaceChildren(h("div", { class: "viewer-placeholder" }, "Not connected."));
+    }
+    renderLink();
+  }
+
+  connect.addEventListener("click", async () => {
+    connect.disabled = true;
+    generation += 1;
+    msg.textContent = "Connecting…";
+    try {
+      const r = await postJSON("/api/live/start", subject.value.trim() ? { subject_code: subject.value.trim() } : {});
+      sessionId = r.session_id; calibrated = null;
+      msg.textContent = `Recording from ${r.port}.`;
+      setRunning(true);
+      loadCalibration();
+    } catch (e) {
+      msg.textContent = e.status === 409 ? "Already running — showing it." : `Cannot connect: ${e.message}`;
+      msg.className = e.status === 409 ? "" : "error-text";
+    } finally { connect.disabled = false; }
+  });
+  stop.addEventListener("click", async () => {
+    stop.disabled = true;
+    generation += 1;
+    try {
+      const r = await postJSON("/api/live/stop", {});
+      setRunning(false);
+      msg.className = "ok-text";
+      msg.replaceChildren("Recording saved. ", h("a", { href: `#/session/${r.session_id}`, id: "live-session-link" },
+        "Open session"));
+    } catch (e) {
+      msg.className = "error-text"; msg.textContent = `Cannot stop: ${e.message}`;
+    } finally { stop.disabled = false; }
+  });
+  mark.addEventListener("click", async () => {
+    try {
+      const r = await postJSON("/api/live/marker", { label: markLabel.value.trim() || "event" });
+      msg.className = ""; msg.textContent = `Marker “${r.label}” at ${Number(r.t_s).toFixed(2)} s`;
+    } catch (e) { msg.className = "error-text"; msg.textContent = `Marker not saved: ${e.message}`; }
+  });
+
+  renderLink();
+  initPlots();
+  openSocket();
+  poll();
+  const flushTimer = setInterval(flush, 100);
+  const watchdog = setInterval(renderLink, 250);
+  return () => {
+    alive = false;
+    clearInterval(flushTimer); clearInterval(watchdog);
+    clearTimeout(pollTimer); clearTimeout(socketTimer);
+    if (ws) { ws.onclose = null; ws.close(); }
+    if (viewer) viewer.close();
+    JOINTS.forEach((j) => purge(plots[j]));
+  };
+}

@@ -1,0 +1,128 @@
+// Overview: "how does this patient walk?" — the 3D model beside the six joints (rows hip /
+// knee / ankle, columns Left / Right) and the numeric value of every joint angle at the cursor.
+import { h } from "./dom.js";
+import { JOINT_KINDS, JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label, sideOf, fmt }
+  from "./conventions.js";
+import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, valueAt, purge, isDrawn, timeShapes }
+  from "./plots.js";
+import { Viewer, viewerToggles } from "./viewer.js";
+import { debounce } from "./dom.js";
+
+export function overviewTab(ctx) {
+  const { id, pb, joints } = ctx;
+  const viewerBox = h("div", { class: "viewer-box" });
+  const viewer = new Viewer(viewerBox, `/api/sessions/${id}/viewer`);
+  const plots = {};
+  const grid = h("div", { class: "joint-grid" },
+    h("div", { class: "col-head side-left" }, "Left"), h("div", { class: "col-head side-right" }, "Right"),
+    JOINT_KINDS.flatMap((k) => ["left", "right"].map((side) => {
+      const j = `${side}_${k}`;
+      const el = h("div", { class: "joint-plot", "data-joint": j, "data-side": side });
+      plots[j] = el;
+      return h("figure", { class: `plot-cell side-${side}` },
+        h("figcaption", {}, h("strong", {}, label(j)),
+          ` — ${columnsOf(j).map((c) => COLUMN_LABEL[c]).join(" / ")}`), el);
+    })));
+
+  const empty = h("p", { class: "error-text", id: "joints-empty" });
+  const readoutCells = {};
+  const readoutTime = h("span", { id: "readout-time" }, "");
+  const readout = h("table", { id: "readout", class: "data-table compact readout" },
+    h("caption", {}, "Joint angles at the cursor (deg) ", readoutTime),
+    h("thead", {}, h("tr", {}, h("th", {}, "Joint"),
+      h("th", { title: "ankle: dorsiflexion" }, "Flexion / dorsifl. +"),
+      h("th", { title: "ankle: inversion" }, "Adduction / inversion +"),
+      h("th", {}, "Int. rotation +"))),
+    h("tbody", {}, JOINTS.map((j) => h("tr", { class: `side-${sideOf(j)}` },
+      h("th", { scope: "row" }, label(j)), columnsOf(j).map((c) => {
+        const td = h("td", { "data-joint": j, "data-column": c }, "—");
+        readoutCells[`${j}/${c}`] = td;
+        return td;
+      })))));
+
+  const el = h("div", { class: "tab-panel overview" },
+    h("section", { class: "overview-left" },
+      viewerBox,
+      viewerToggles(viewer),
+      h("p", { class: "caption" }, "The model walks in place: the pelvis stays at the origin, "
+        + "so the legs' motion is easy to compare. Left blue, right red, pelvis grey."),
+      readout),
+    h("section", { class: "overview-right" }, empty,
+      h("p", { class: "line-key" }, h("span", { class: "key solid" }), "flexion / dorsiflexion ",
+        h("span", { class: "key dash" }), "adduction / inversion ",
+        h("span", { class: "key dot" }), "internal rotation"),
+      grid));
+
+  const cursors = new Cursors();
+  let range = null;
+  let drawn = false;
+  let lastReadout = 0;
+
+  const refetch = debounce(async (r) => {
+    try { await joints.load(r); } catch (e) { console.warn("joints window", e); return; }
+    if (range === r) render();
+  }, 250);
+  const zoom = new LinkedZoom((r) => { range = r; refetch(r); });
+
+  function render() {
+    const data = joints.current();
+    return Promise.all(JOINTS.map((j) => {
+      const s = data && data.series[j];
+      const traces = seriesTraces(s, columnsOf(j), { colour: colourOf(j), dashes: COLUMN_DASH,
+        names: columnsOf(j).map((c) => `${label(j)} ${COLUMN_LABEL[c]}`), width: [2, 1.4, 1.4] });
+      const last = j.endsWith("ankle");
+      return draw(plots[j], traces, timeLayout({ t: pb.t, timeline: ctx.timeline, range,
+        xTitle: last ? "time (s)" : "" }));
+    }));
+  }
+
+  function updateReadout(t) {
+    readoutTime.textContent = `at ${t.toFixed(2)} s`;
+    const series = joints.seriesAt(t);
+    for (const j of JOINTS) {
+      for (const c of columnsOf(j)) {
+        readoutCells[`${j}/${c}`].textContent = fmt(valueAt(series && series[j], c, t));
+      }
+    }
+  }
+
+  return {
+    el,
+    async show(t) {
+      if (!drawn) {
+        drawn = true;
+        const full = joints.current();
+        if (joints.error || !full || !Object.keys(full.series || {}).length) {
+          empty.textContent = joints.error ? `Joint angles not available: ${joints.error.message}`
+            : "This session has no joint angles (see the analysis notes above).";
+        }
+        // zoom links are attached once the plots exist (Plotly adds .on to the element)
+        render().then(() => {
+          for (const j of JOINTS) {
+            if (isDrawn(plots[j])) { zoom.add(plots[j]); cursors.add(plots[j]); }
+          }
+        });
+        viewer.open().then(() => viewer.setTime(pb.t));
+      }
+      cursors.set(t, true);
+      updateReadout(t);
+    },
+    hide() {},
+    onTime(t, playing, visible) {
+      viewer.setTime(t);
+      if (!visible) return;
+      cursors.set(t, !playing);
+      const now = performance.now();
+      if (!playing || now - lastReadout > 50) { lastReadout = now; updateReadout(t); }
+    },
+    onTimeline(tl) {
+      for (const j of JOINTS) {
+        if (isDrawn(plots[j])) window.Plotly.relayout(plots[j], { shapes: timeShapes(pb.t, tl) });
+      }
+    },
+    destroy() {
+      refetch.cancel(); cursors.clear(); zoom.clear(); viewer.close();
+      for (const j of JOINTS) purge(plots[j]);
+    },
+  };
+}

@@ -1,0 +1,156 @@
+// Plotly helpers shared by every plot: one look (fonts ≥ 12 px, minimal modebar), SVG
+// `scatter` only (27 WebGL contexts would exhaust the browser), a cursor that is shape 0 of
+// every time plot, still periods and events as shapes, linked zoom across a group of plots.
+
+const Plotly = () => window.Plotly;
+
+export const PLOT_CONFIG = {
+  displaylogo: false, responsive: true, displayModeBar: "hover", scrollZoom: false,
+  modeBarButtons: [["zoom2d", "pan2d", "resetScale2d", "toImage"]], doubleClick: "reset",
+};
+
+export const FONT = { family: "system-ui, -apple-system, 'Segoe UI', Roboto, sans-serif",
+  size: 12, color: "#1a202c" };
+
+/** Shapes of a time plot: [0] is the cursor (moved by relayout), then stills and events. */
+export function timeShapes(t, timeline) {
+  const shapes = [{ type: "line", xref: "x", yref: "paper", x0: t, x1: t, y0: 0, y1: 1,
+    line: { color: "#111827", width: 1.5 } }];
+  for (const [a, b] of (timeline && timeline.still_periods) || []) {
+    shapes.push({ type: "rect", xref: "x", yref: "paper", x0: a, x1: b, y0: 0, y1: 1,
+      fillcolor: "rgba(113, 128, 150, 0.16)", line: { width: 0 }, layer: "below" });
+  }
+  for (const ev of (timeline && timeline.events) || []) {
+    shapes.push({ type: "line", xref: "x", yref: "paper", x0: ev.t_s, x1: ev.t_s, y0: 0, y1: 1,
+      line: { color: "#805ad5", width: 1, dash: "dot" }, layer: "below" });
+  }
+  return shapes;
+}
+
+export function timeLayout({ t = 0, timeline = null, range = null, yTitle = "deg",
+  xTitle = "", height, margin = {} } = {}) {
+  // no height: Plotly fills the container, whose size the CSS grid decides
+  return {
+    ...(height ? { height } : {}), autosize: true, font: FONT, showlegend: false, hovermode: "x",
+    margin: { l: 46, r: 8, t: 6, b: xTitle ? 34 : 22, ...margin },
+    paper_bgcolor: "#ffffff", plot_bgcolor: "#ffffff", dragmode: "zoom",
+    xaxis: { title: xTitle ? { text: xTitle, standoff: 4 } : undefined, zeroline: false,
+      gridcolor: "#edf2f7", linecolor: "#a0aec0", ticks: "outside", ticklen: 3,
+      ...(range ? { range: range.slice(), autorange: false } : { autorange: true }) },
+    // y is fixed: a drag zooms time only, so all linked plots stay comparable
+    yaxis: { title: { text: yTitle, standoff: 2 }, fixedrange: true, zeroline: true,
+      zerolinecolor: "#cbd5e0", gridcolor: "#edf2f7", linecolor: "#a0aec0" },
+    shapes: timeShapes(t, timeline),
+  };
+}
+
+/** Traces of one series' columns; nulls stay gaps (a dropped stretch is not drawn over). */
+export function seriesTraces(series, columns, { colour, dashes, names, width = 1.6,
+  opacity = 1, group = "" } = {}) {
+  if (!series) return [];
+  return columns.map((c, i) => ({
+    type: "scatter", mode: "lines", x: series.time_s, y: series.values[c] || [],
+    name: names ? names[i] : c, legendgroup: group,
+    line: { color: colour, width: Array.isArray(width) ? width[i] : width,
+      dash: dashes ? dashes[i] : "solid" },
+    opacity, connectgaps: false, hovertemplate: "%{y:.1f}°",
+  }));
+}
+
+export function countPoints(traces) {
+  let n = 0;
+  for (const tr of traces) for (const y of tr.y || []) if (y !== null && y !== undefined) n += 1;
+  return n;
+}
+
+/** Draw (first time) or update (Plotly.react) and record how many points are on screen. */
+export async function draw(el, traces, layout, config = PLOT_CONFIG) {
+  if (!Plotly()) { el.textContent = "Plotting library not loaded."; return; }
+  await Plotly().react(el, traces, layout, config);
+  el.dataset.points = String(countPoints(traces));
+}
+
+export function isDrawn(el) { return Boolean(el && el._fullLayout && el.data); }
+
+export function purge(el) { if (isDrawn(el) && Plotly()) Plotly().purge(el); }
+
+/** Move the cursor (shape 0) on many plots; only plots on screen are touched while playing. */
+export class Cursors {
+  constructor() {
+    this.els = new Set();
+    this.visible = new Set();
+    this.t = 0;
+    this.last = -1;
+    this.observer = new IntersectionObserver((entries) => {
+      for (const e of entries) {
+        if (e.isIntersecting) { this.visible.add(e.target); this._move(e.target); }
+        else this.visible.delete(e.target);
+      }
+    });
+  }
+  add(el) { this.els.add(el); this.observer.observe(el); }
+  clear() { this.observer.disconnect(); this.els.clear(); this.visible.clear(); }
+  /** exact=false while playing: at most ~20 updates/s, off-screen plots catch up on scroll. */
+  set(t, exact) {
+    this.t = t;
+    const now = performance.now();
+    if (!exact && now - this.last < 50) return;
+    this.last = now;
+    for (const el of exact ? this.els : this.visible) this._move(el);
+  }
+  _move(el) {
+    if (!isDrawn(el)) return;
+    const s = el.layout.shapes && el.layout.shapes[0];
+    if (s && s.x0 === this.t) return;
+    Plotly().relayout(el, { "shapes[0].x0": this.t, "shapes[0].x1": this.t });
+  }
+}
+
+/** Linked zoom and pan: a change of the time range on one plot is applied to the others.
+ *  Feedback loops are cut twice: while applying, events are ignored, and a range equal to
+ *  the group's current one is never re-applied. */
+export class LinkedZoom {
+  constructor(onRange) { this.els = []; this.range = null; this.syncing = false;
+    this.onRange = onRange; }
+  add(el) {
+    this.els.push(el);
+    el.on("plotly_relayout", (ev) => this._changed(el, ev));
+  }
+  clear() { this.els = []; }
+  _changed(src, ev) {
+    let r;
+    if (ev["xaxis.autorange"]) r = null;
+    else if ("xaxis.range[0]" in ev) r = [ev["xaxis.range[0]"], ev["xaxis.range[1]"]];
+    else if (Array.isArray(ev["xaxis.range"])) r = ev["xaxis.range"].slice();
+    else return;  // a cursor move, y axis, …: not a time-range change
+    if (this.syncing || sameRange(r, this.range)) return;
+    this.range = r;
+    this.syncing = true;
+    const update = r ? { "xaxis.range": r.slice(), "xaxis.autorange": false }
+      : { "xaxis.autorange": true };
+    const others = this.els.filter((e) => e !== src && isDrawn(e));
+    Promise.all(others.map((e) => Plotly().relayout(e, update)))
+      .finally(() => { this.syncing = false; });
+    this.onRange(r);
+  }
+}
+
+function sameRange(a, b) {
+  if (a === null || b === null) return a === b;
+  return Math.abs(a[0] - b[0]) < 1e-9 && Math.abs(a[1] - b[1]) < 1e-9;
+}
+
+/** Nearest sample of a series at time t (binary search on its own time axis). */
+export function valueAt(series, column, t) {
+  if (!series || !series.time_s.length) return null;
+  const ts = series.time_s;
+  let lo = 0;
+  let hi = ts.length - 1;
+  while (hi - lo > 1) {
+    const mid = (lo + hi) >> 1;
+    if (ts[mid] <= t) lo = mid; else hi = mid;
+  }
+  const i = Math.abs(ts[hi] - t) < Math.abs(ts[lo] - t) ? hi : lo;
+  const v = series.values[column] && series.values[column][i];
+  return v === undefined ? null : v;
+}

@@ -1,0 +1,46 @@
+// Quality flags in words, placed beside the numbers they qualify (a ⚠ with a tooltip).
+import { h } from "./dom.js";
+import { SEGMENTS, label } from "./conventions.js";
+
+const pct = (x) => `${(100 * x).toFixed(1)} %`;
+
+/** Problems of one segment's module as sentences; [] when clean. */
+export function segmentIssues(q) {
+  if (!q) return [];
+  const out = [];
+  if (q.dropped_frames) out.push(`${q.dropped_frames} dropped frames`);
+  if (q.gyro_invalid_share) out.push(`gyroscope invalid ${pct(q.gyro_invalid_share)}`);
+  if (q.accel_invalid_share) out.push(`accelerometer invalid ${pct(q.accel_invalid_share)}`);
+  if (q.mag_stale_or_invalid_share) {
+    out.push(`magnetometer stale/invalid ${pct(q.mag_stale_or_invalid_share)}`);
+  }
+  if (q.gyro_bridged_samples) out.push(`${q.gyro_bridged_samples} gyroscope samples bridged`);
+  if (q.still_period_found === false) out.push("no still period found (gyro offset not estimated)");
+  return out;
+}
+
+export function warnMark(issues, who = "") {
+  if (!issues.length) return null;
+  const text = `${who ? `${who}: ` : ""}${issues.join("; ")}`;
+  return h("span", { class: "warn", title: text, "aria-label": text, role: "img" }, "⚠");
+}
+
+/** The header's one-line summary over all seven modules. */
+export function qualitySummary(quality) {
+  if (!quality) return [h("span", { class: "muted" }, "no quality flags (analysis pending)")];
+  const segs = SEGMENTS.filter((s) => quality[s]);
+  const dropped = segs.reduce((n, s) => n + (quality[s].dropped_frames || 0), 0);
+  const invalid = segs.filter((s) => ["gyro_invalid_share", "accel_invalid_share",
+    "mag_stale_or_invalid_share"].some((k) => quality[s][k] > 0));
+  const still = segs.filter((s) => quality[s].still_period_found);
+  const flag = (ok, text, tip) => h("span", { class: ok ? "flag ok" : "flag bad", title: tip || text },
+    ok ? "✓ " : "⚠ ", text);
+  return [
+    flag(dropped === 0, `dropped frames: ${dropped}`),
+    flag(invalid.length === 0, invalid.length ? `invalid samples: ${invalid.map(label).join(", ")}`
+      : "invalid samples: none", invalid.map((s) => `${label(s)}: ${segmentIssues(quality[s])
+      .join("; ")}`).join("\n")),
+    flag(still.length === segs.length, `still period: ${still.length}/${segs.length} modules`,
+      segs.filter((s) => !quality[s].still_period_found).map(label).join(", ") || "found on all"),
+  ];
+}

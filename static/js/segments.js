@@ -1,0 +1,93 @@
+// Segments: the paper's Fig. 4 — 7 segments × (x roll, y pitch, z yaw), the double-stage
+// estimate against the reference (DMP) on one shared, linked time axis.
+import { h } from "./dom.js";
+import { SEGMENTS, AXES, AXIS_LABEL, MODULE_OF, colourOf, label, sideOf, REFERENCE_GREY }
+  from "./conventions.js";
+import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, purge, isDrawn, timeShapes }
+  from "./plots.js";
+import { SeriesSource } from "./series.js";
+import { segmentIssues, warnMark } from "./quality.js";
+import { debounce } from "./dom.js";
+
+export function segmentsTab(ctx) {
+  const { id, pb, session } = ctx;
+  const euler = new SeriesSource(id, "euler");
+  const reference = new SeriesSource(id, "reference_euler");
+  const plots = [];
+  const note = h("p", { class: "muted small", id: "reference-note" });
+  const cells = [h("div", {}), ...AXES.map((a) => h("div", { class: "col-head" }, `${AXIS_LABEL[a]} (deg)`))];
+  for (const seg of SEGMENTS) {
+    const issues = segmentIssues(session.quality && session.quality[seg]);
+    cells.push(h("div", { class: `row-head side-${sideOf(seg)}` }, h("strong", {}, label(seg)),
+      h("span", { class: "muted" }, ` ${MODULE_OF[seg]} `), warnMark(issues, label(seg))));
+    for (const axis of AXES) {
+      const el = h("div", { class: "euler-plot", "data-segment": seg, "data-axis": axis,
+        "aria-label": `${label(seg)} ${AXIS_LABEL[axis]}` });
+      plots.push(el);
+      cells.push(el);
+    }
+  }
+  const el = h("div", { class: "tab-panel segments" },
+    h("p", { class: "line-key" }, h("span", { class: "key solid" }), "algorithm (double-stage fusion) ",
+      h("span", { class: "key dash ref" }), "reference (on-chip DMP) ",
+      h("span", { class: "key still" }), "still period", note),
+    h("div", { class: "euler-grid" }, cells));
+
+  const cursors = new Cursors();
+  let range = null;
+  let drawn = false;
+
+  async function load(r) {
+    const [a, b] = await Promise.allSettled([euler.load(r), reference.load(r)]);
+    if (a.status === "rejected") throw a.reason;
+    if (b.status === "rejected") {
+      note.textContent = ` — reference not available: ${b.reason.message}`;
+    } else if (!Object.keys(b.value.series || {}).length) {
+      note.textContent = " — this recording has no reference";
+    } else note.textContent = "";
+  }
+
+  function render() {
+    const est = euler.current();
+    const ref = reference.error ? null : reference.current();
+    return Promise.all(plots.map((p, i) => {
+      const { segment, axis } = p.dataset;
+      const traces = [
+        ...seriesTraces(ref && ref.series[segment], [axis], { colour: REFERENCE_GREY,
+          dashes: ["dash"], names: ["reference"], width: 1.2, opacity: 0.8 }),
+        ...seriesTraces(est && est.series[segment], [axis], { colour: colourOf(segment),
+          names: ["algorithm"], width: 1.8 }),
+      ];
+      const bottom = i >= plots.length - 3;
+      return draw(p, traces, timeLayout({ t: pb.t, timeline: ctx.timeline, range, height: 140,
+        xTitle: bottom ? "time (s)" : "" }));
+    }));
+  }
+
+  const refetch = debounce(async (r) => {
+    try { await load(r); } catch (e) { console.warn("euler window", e); return; }
+    if (range === r) render();
+  }, 250);
+  const zoom = new LinkedZoom((r) => { range = r; refetch(r); });
+
+  return {
+    el,
+    async show(t) {
+      if (!drawn) {
+        drawn = true;
+        try { await load(null); } catch (e) {
+          el.append(h("p", { class: "error-text" }, `Euler angles not available: ${e.message}`));
+        }
+        await render();
+        for (const p of plots) if (isDrawn(p)) { zoom.add(p); cursors.add(p); }
+      }
+      cursors.set(t, true);
+    },
+    hide() {},
+    onTime(t, playing, visible) { if (visible) cursors.set(t, !playing); },
+    onTimeline(tl) {
+      for (const p of plots) if (isDrawn(p)) window.Plotly.relayout(p, { shapes: timeShapes(pb.t, tl) });
+    },
+    destroy() { refetch.cancel(); cursors.clear(); zoom.clear(); plots.forEach(purge); },
+  };
+}
