@@ -14,12 +14,14 @@ from typing import Any
 import numpy as np
 
 from fusion import Analysis
+from fusion.rotations import wrap_angle
 
 __all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz"]
 
 _GROUPS = ("sensor_quat", "segment_quat", "euler_deg", "joint_angles_deg", "trajectories",
            "reference_euler_deg", "reference_segment_quat", "reference_joint_angles_deg")
-#: Bland–Altman points (pairwise mean, difference) per segment and axis: ``ba/<seg>/<axis>``.
+#: Bland–Altman points (pairwise mean, difference est − ref) per segment and axis,
+#: ``ba/<seg>/<axis>``, and per joint and angle, ``ba/<joint>/<angle>``.
 BA_GROUP = "ba"
 
 
@@ -34,6 +36,16 @@ def analysis_to_npz(a: Analysis) -> bytes:
         for axis, pts in agr.points.items():
             arrays[f"{BA_GROUP}/{seg}/{axis}"] = np.stack(
                 [np.asarray(pts.mean), np.asarray(pts.diff)], axis=1).astype(np.float32)
+    for joint, ref in a.reference_joint_angles_deg.items():
+        ours = a.joint_angles_deg.get(joint)
+        if ours is None or joint not in a.joint_agreement:
+            continue
+        diff = wrap_angle(ours - ref, degrees=True)  # est − ref, as for the segments
+        ok = np.all(np.isfinite(diff), axis=1)
+        for i, column in enumerate(a.joint_agreement[joint]):
+            arrays[f"{BA_GROUP}/{joint}/{column}"] = np.stack(
+                [wrap_angle(ref[ok, i] + diff[ok, i] / 2, degrees=True), diff[ok, i]],
+                axis=1).astype(np.float32)  # the circular midpoint, as bland_altman plots
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     return buf.getvalue()

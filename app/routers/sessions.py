@@ -335,7 +335,8 @@ def get_agreement(session_id: str, st: State, who: CurrentPrincipal,
                                                "points per segment and axis (0: none)")] = 0
                   ) -> dict[str, Any]:
     """RMSE, bias, limits of agreement with their intervals and n, per segment, axis and
-    joint; with ``points`` the Bland–Altman scatter (mean, difference), evenly thinned."""
+    joint; with ``points`` the Bland–Altman scatter (mean, difference est − ref) per segment
+    and axis and per joint and angle (``bland_altman_points[name][axis]``), evenly thinned."""
     with st.db.session() as s:
         sess = _session(s, session_id)
         if sess.analysis is None:
