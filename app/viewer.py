@@ -149,8 +149,10 @@ class Viewer:
         srv.gui.configure_theme(show_logo=False, show_share_button=False)
         srv.gui.main_panel.minimize()  # its panel would cover half the model in the page
         srv.scene.set_up_direction("+z")
-        srv.initial_camera.position = (1.6, -2.6, 1.3)
-        srv.initial_camera.look_at = (0.0, 0.0, 0.55 * self.dims.hip_height_m)
+        # front-right, a little above the hips: the sagittal swing and both legs in view
+        h = self.dims.hip_height_m
+        srv.initial_camera.position = (1.45 * h, -1.25 * h, 1.05 * h)
+        srv.initial_camera.look_at = (0.0, 0.0, 0.5 * h)
         srv.scene.add_grid("/ground", width=4.0, height=4.0, plane="xy", cell_size=0.25,
                            section_size=1.0)
         srv.scene.add_frame("/earth", axes_length=0.25, axes_radius=0.006)

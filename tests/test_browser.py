@@ -1,0 +1,305 @@
+"""The dashboard in a real browser: Debian's Chromium, headless, driven by Playwright, against a
+real server (demo session + emulated suit) on 127.0.0.1.
+
+Tried here: an upload through the file picker watched to 100 %; a corrupt file dropped on the
+drop zone (clear error, the list unchanged); the session view's plots with real data (6 joint,
+21 Euler with the DMP reference, 21 + 18 Bland–Altman panels, the RMSE table); the 3D view
+connecting through the proxy, its picture changing when the scrubber moves; keyboard playback;
+linked zoom; the live view showing the emulator's frames. Screenshots of every view at 1366×768
+and 1920×1080 go to ``$GAITDASH_SCREENSHOTS`` (CI keeps them) or the test's temporary folder.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from _server import ServerProcess, wait_ready
+from conftest import in_ci
+
+from fusion import synthetic
+from hardware.device import default_config, device_stream
+from hardware.protocol import encode_frame
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+#: a closed network: no background fetches, no component updates, no first-run pages
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run", "--disable-sync",
+                 "--disable-quic"]
+VIEWPORTS = {"1366x768": (1366, 768), "1920x1080": (1920, 1080)}
+
+if not Path(CHROMIUM).exists():
+    reason = "Debian's chromium is not installed (apt-get install chromium; .ci/run does)"
+    if in_ci():
+        pytest.fail(reason, pytrace=False)
+    pytest.skip(reason, allow_module_level=True)
+
+from playwright.sync_api import Browser, Page, expect, sync_playwright  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    where = os.environ.get("GAITDASH_SCREENSHOTS")
+    path = Path(where) if where else tmp_path_factory.mktemp("screenshots")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ServerProcess, str]]:
+    srv = ServerProcess(tmp_path_factory.mktemp("browser") / "data", demo=True,
+                        args=["--emulator"]).start()
+    with srv.client() as c:
+        demo = c.get("/api/sessions").json()[0]["id"]
+        assert wait_ready(c, demo)["state"] == "ready"
+    yield srv, demo
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser: Browser) -> Iterator[Page]:
+    context = browser.new_context(viewport={"width": 1366, "height": 768})
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    yield pg
+    context.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+def _capture(seed: int) -> bytes:
+    rec = synthetic.walk(seed=seed, profile="clean").recording
+    return b"".join(encode_frame(f) for f in device_stream(rec, default_config("at"),
+                                                             loop=False))
+
+
+def _points(page: Page, selector: str) -> list[int]:
+    return [int(x or 0) for x in page.eval_on_selector_all(
+        selector, "els => els.map(e => e.dataset.points)")]
+
+
+def _wait_points(page: Page, selector: str, count: int, timeout_s: float = 60) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        pts = _points(page, selector)
+        if len(pts) == count and all(p > 0 for p in pts):
+            return pts
+        assert time.monotonic() < deadline, f"{selector}: {pts}"
+        time.sleep(0.2)
+
+
+def _shot(page: Page, shots: Path, name: str) -> None:
+    w, h = page.viewport_size["width"], page.viewport_size["height"]  # type: ignore[index]
+    page.screenshot(path=str(shots / f"{name}-{w}x{h}.png"))
+
+
+def _image(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+
+
+def test_webgl_works_with_the_closed_network_flags(page: Page, server: Any) -> None:
+    srv, _ = server
+    page.goto(srv.url + "/")
+    gl = page.evaluate("""() => {
+        const gl = document.createElement('canvas').getContext('webgl2');
+        if (!gl) return null;
+        const info = gl.getExtension('WEBGL_debug_renderer_info');
+        return info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : 'webgl2';
+    }""")
+    assert gl, "no WebGL 2 with these Chromium flags: the 3D view would be blank"
+    print(f"\nWebGL renderer: {gl}")
+
+
+def test_upload_progress_reaches_100_and_a_bad_drop_says_why(page: Page, server: Any,
+                                                              shots: Path) -> None:
+    srv, _ = server
+    page.goto(srv.url + "/#/")
+    expect(page.locator("#session-table")).to_be_visible()
+    rows_before = page.locator("#session-table tbody tr").count()
+    page.set_input_files("#upload-input", files=[{
+        "name": "walk-seed7.cap", "mimeType": "application/octet-stream",
+        "buffer": _capture(7)}])
+    seen: list[int] = []
+    deadline = time.monotonic() + 120
+    while not seen or seen[-1] < 100:
+        assert time.monotonic() < deadline, f"progress stuck: {seen[-10:]}"
+        value = int(float(page.get_attribute("#upload-progress", "aria-valuenow") or 0))
+        if not seen or value != seen[-1]:
+            seen.append(value)
+        time.sleep(0.03)
+    assert seen == sorted(seen), f"the bar went backwards: {seen}"
+    assert any(0 < v < 100 for v in seen), f"no intermediate progress shown: {seen}"
+    expect(page.locator("#upload-open")).to_be_visible()
+    _shot(page, shots, "upload-done")
+    print(f"\nprogress values seen: {seen}")
+
+    # a corrupt file dropped on the drop zone: the server's words, nothing else changes
+    dt = page.evaluate_handle("""() => {
+        const dt = new DataTransfer();
+        dt.items.add(new File([new Uint8Array([0x47, 0x44, 0xff, 0x00, 0x13, 0x37])],
+                              'garbled.cap'));
+        return dt; }""")
+    page.dispatch_event("#upload-drop", "drop", {"dataTransfer": dt})
+    expect(page.locator("#upload-status")).to_contain_text("could not", timeout=30_000,
+                                                           ignore_case=True)
+    _shot(page, shots, "upload-bad-file")
+    page.goto(srv.url + "/#/")
+    page.wait_for_timeout(500)
+    expect(page.locator("#session-table tbody tr")).to_have_count(rows_before + 1)
+
+
+def test_session_view_plots_have_data_and_the_3d_model_follows_the_scrubber(
+        page: Page, server: Any, shots: Path) -> None:
+    srv, demo = server
+    page.goto(f"{srv.url}/#/session/{demo}")
+    _wait_points(page, ".joint-plot", 6)
+    frame = page.frame_locator("#viewer-frame")
+    expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
+    page.wait_for_timeout(2000)  # the scene replays, the first pose arrives
+    scrubber = page.locator("#scrubber")
+    viewer = page.locator("#viewer-frame")
+
+    def scrub_to(t: float) -> np.ndarray:
+        scrubber.evaluate("(el, v) => { el.value = v; "
+                          "el.dispatchEvent(new Event('input', {bubbles: true})); }", t)
+        page.wait_for_timeout(1200)
+        return _image(viewer.screenshot())
+
+    at_still = scrub_to(1.0)
+    mid_swing = scrub_to(6.0)
+    again_still = scrub_to(1.0)
+    changed = np.abs(at_still - mid_swing).max(axis=2) > 40
+    unchanged = np.abs(at_still - again_still).max(axis=2) > 40
+    print(f"\n3D view pixels changed by scrubbing 1 s → 6 s: {changed.mean() * 100:.2f} %; "
+          f"back at 1 s vs first look: {unchanged.mean() * 100:.2f} %")
+    assert changed.mean() > 0.005, "the model did not move when the scrubber moved"
+    assert unchanged.mean() < changed.mean() / 5, "the same time did not give the same pose"
+    readout = page.locator("#readout").inner_text()
+    assert "knee" in readout.lower() and any(ch.isdigit() for ch in readout)
+    _shot(page, shots, "overview")
+
+
+def test_segments_tab_has_21_euler_plots_with_the_reference(page: Page, server: Any,
+                                                             shots: Path) -> None:
+    srv, demo = server
+    page.goto(f"{srv.url}/#/session/{demo}")
+    page.click(".tab[data-tab=segments]")
+    _wait_points(page, ".euler-plot", 21)
+    traces = page.eval_on_selector_all(
+        ".euler-plot", "els => els.map(e => (e.data || []).filter(t => "
+        "(t.y || []).some(v => v !== null)).length)")
+    assert all(n >= 2 for n in traces), f"algorithm and reference per plot: {traces}"
+    cells = page.eval_on_selector_all(".euler-plot", "els => els.map(e => "
+                                      "e.dataset.segment + '/' + e.dataset.axis)")
+    assert len(set(cells)) == 21
+    _shot(page, shots, "segments")
+
+    # linked zoom: one plot's x range is every plot's
+    page.evaluate("""() => { const el = document.querySelector('.euler-plot');
+        Plotly.relayout(el, {'xaxis.range': [4, 6]}); }""")
+    page.wait_for_timeout(800)
+    ranges = page.eval_on_selector_all(
+        ".euler-plot", "els => els.map(e => (e.layout.xaxis.range || []).map(Number))")
+    assert all(r == pytest.approx([4, 6], abs=1e-6) for r in ranges), ranges[:3]
+    _shot(page, shots, "segments-zoomed")
+
+
+def test_agreement_tab_has_bland_altman_panels_and_the_rmse_table(page: Page, server: Any,
+                                                                   shots: Path) -> None:
+    srv, demo = server
+    page.goto(f"{srv.url}/#/session/{demo}")
+    page.click(".tab[data-tab=agreement]")
+    _wait_points(page, ".ba-plot[data-segment][data-axis]", 21)
+    rows = page.locator("#rmse-table tbody tr").count()
+    assert rows >= 21, rows
+    text = page.locator("#rmse-table").inner_text().lower()
+    assert "rmse" in text and "bias" in text
+    _shot(page, shots, "agreement")
+
+
+def test_keyboard_plays_and_pauses(page: Page, server: Any) -> None:
+    srv, demo = server
+    page.goto(f"{srv.url}/#/session/{demo}")
+    _wait_points(page, ".joint-plot", 6)
+    start = float(page.locator("#scrubber").input_value())
+    page.locator("body").press("Space")
+    page.wait_for_timeout(1500)
+    page.locator("body").press("Space")
+    paused = float(page.locator("#scrubber").input_value())
+    page.wait_for_timeout(500)
+    assert paused > start + 0.5, (start, paused)
+    assert float(page.locator("#scrubber").input_value()) == pytest.approx(paused)
+    page.locator("body").press("Shift+ArrowRight")
+    assert float(page.locator("#scrubber").input_value()) == pytest.approx(paused + 1.0,
+                                                                           abs=0.02)
+
+
+def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
+                                                  shots: Path) -> None:
+    srv, _ = server
+    page.goto(f"{srv.url}/#/live")
+    page.click("#live-connect")
+
+    def frames() -> int:
+        digits = "".join(ch for ch in page.locator("#live-frames").inner_text() if ch.isdigit())
+        return int(digits or 0)
+
+    expect(page.locator("#live-link")).to_contain_text("OK", timeout=20_000)
+    page.wait_for_timeout(1000)
+    first = frames()
+    page.wait_for_timeout(1500)
+    assert frames() > first > 0, "frames are not arriving"
+    expect(page.frame_locator("#viewer-frame").locator("canvas").first).to_be_visible(
+        timeout=30_000)
+    expect(page.locator("#live-check")).to_contain_text("M7", timeout=10_000)
+    page.wait_for_timeout(12_000)  # the emulated subject's next stand aligns the chain
+    _shot(page, shots, "live")
+    assert max(_points(page, ".live-plot") or [0]) > 0, "no joint angles after a stand"
+    page.click("#live-stop")
+    expect(page.locator("#live-session-link")).to_be_visible(timeout=30_000)
+
+
+@pytest.mark.parametrize("size", list(VIEWPORTS))
+def test_screenshots_of_every_view(browser: Browser, server: Any, shots: Path,
+                                   size: str) -> None:
+    """For the eye (CI keeps them): every view at both screen sizes."""
+    srv, demo = server
+    w, h = VIEWPORTS[size]
+    context = browser.new_context(viewport={"width": w, "height": h})
+    page = context.new_page()
+    try:
+        page.goto(srv.url + "/#/")
+        expect(page.locator("#session-table")).to_be_visible()
+        page.wait_for_timeout(500)
+        _shot(page, shots, "view-sessions")
+        page.goto(f"{srv.url}/#/session/{demo}")
+        _wait_points(page, ".joint-plot", 6)
+        page.wait_for_timeout(2500)
+        _shot(page, shots, "view-overview")
+        for tab, selector, n in (("segments", ".euler-plot", 21),
+                                 ("agreement", ".ba-plot[data-segment][data-axis]", 21)):
+            page.click(f".tab[data-tab={tab}]")
+            _wait_points(page, selector, n)
+            _shot(page, shots, f"view-{tab}")
+        page.click(".tab[data-tab=export]")
+        page.wait_for_timeout(300)
+        _shot(page, shots, "view-export")
+    finally:
+        context.close()
