@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from fusion import Analysis
-from fusion.rotations import wrap_angle
 
 __all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz"]
 
@@ -36,16 +35,10 @@ def analysis_to_npz(a: Analysis) -> bytes:
         for axis, pts in agr.points.items():
             arrays[f"{BA_GROUP}/{seg}/{axis}"] = np.stack(
                 [np.asarray(pts.mean), np.asarray(pts.diff)], axis=1).astype(np.float32)
-    for joint, ref in a.reference_joint_angles_deg.items():
-        ours = a.joint_angles_deg.get(joint)
-        if ours is None or joint not in a.joint_agreement:
-            continue
-        diff = wrap_angle(ours - ref, degrees=True)  # est − ref, as for the segments
-        ok = np.all(np.isfinite(diff), axis=1)
-        for i, column in enumerate(a.joint_agreement[joint]):
-            arrays[f"{BA_GROUP}/{joint}/{column}"] = np.stack(
-                [wrap_angle(ref[ok, i] + diff[ok, i] / 2, degrees=True), diff[ok, i]],
-                axis=1).astype(np.float32)  # the circular midpoint, as bland_altman plots
+    for joint, per_angle in a.joint_agreement_points.items():
+        for angle, pts in per_angle.items():
+            arrays[f"{BA_GROUP}/{joint}/{angle}"] = np.stack(
+                [np.asarray(pts.mean), np.asarray(pts.diff)], axis=1).astype(np.float32)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     return buf.getvalue()

@@ -27,7 +27,7 @@ from app.storage import sha256_file
 from hardware.live import LiveFusion
 from hardware.serial_link import SerialLink
 
-__all__ = ["JOURNAL_NAME", "LiveManager", "LiveSnapshot", "recover_journal"]
+__all__ = ["JOURNAL_NAME", "CalibrationBusyError", "LiveManager", "LiveSnapshot", "recover_journal"]
 
 log = logging.getLogger("gaitdash.live")
 JOURNAL_NAME = "live.cap"
@@ -55,6 +55,10 @@ class LiveSnapshot:
 
 def _floats(a: Any) -> list[float]:
     return [float(x) if np.isfinite(x) else 0.0 for x in np.asarray(a).ravel()]
+
+
+class CalibrationBusyError(RuntimeError):
+    """Another module's guided figure-eight is in progress."""
 
 
 class LiveManager:
@@ -217,6 +221,10 @@ class LiveManager:
 
         if self._link is None:
             raise RuntimeError("no live capture is running")
+        running = self._calibration_capture
+        if running is not None:
+            raise CalibrationBusyError(f"the figure-eight of {running.module} is running: finish "
+                                  "or cancel it first (one module at a time)")
         capture = CalibrationCapture(module)
         if self._config is not None:  # the link's configuration frame came before
             from hardware.frames import ConfigFrame

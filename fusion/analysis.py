@@ -17,9 +17,10 @@ import numpy as np
 from fusion import kernel
 from fusion.agreement import (
     AgreementStats,
+    BlandAltmanPoints,
     OrientationAgreement,
     align_heading,
-    compare_angles,
+    bland_altman,
     compare_orientations,
 )
 from fusion.calibration import check_field
@@ -79,6 +80,9 @@ class Analysis:
     joint_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
     reference_agreement: dict[str, OrientationAgreement] = field(default_factory=dict)
     joint_agreement: dict[str, dict[str, AgreementStats]] = field(default_factory=dict)
+    #: the Bland–Altman points behind ``joint_agreement`` (per joint and angle)
+    joint_agreement_points: dict[str, dict[str, BlandAltmanPoints]] = field(
+        default_factory=dict)
     #: what ``reference_agreement`` compares: "segment panels" or "raw modules"
     agreement_frame: str = "raw modules"
     notes: tuple[str, ...] = ()
@@ -190,6 +194,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     segs: dict[str, FloatArray] = {}
     angles: dict[str, FloatArray] = {}
     joint_agr: dict[str, dict[str, AgreementStats]] = {}
+    joint_pts: dict[str, dict[str, BlandAltmanPoints]] = {}
     ref_segs: dict[str, FloatArray] = {}
     ref_angles: dict[str, FloatArray] = {}
     if alignment is not None:
@@ -199,7 +204,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         ref_segs = segment_orientations(refs, alignment)
         refs_cmp = panel_orientations(ref_segs, alignment)
         ref_angles = joint_angles(ref_segs)
-        joint_agr = _joint_agreement(angles, ref_angles, strides)
+        joint_agr, joint_pts = _joint_agreement(angles, ref_angles, strides)
     ref_agr = {seg: replace(compare_orientations(ours_cmp[seg], refs_cmp[seg], strides=strides),
                             heading_offset_deg=offset)
                for seg, offset in offsets.items()}
@@ -215,6 +220,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         joint_angles_deg=angles,
         reference_agreement=ref_agr,
         joint_agreement=joint_agr,
+        joint_agreement_points=joint_pts,
         agreement_frame="segment panels" if alignment is not None else "raw modules",
         notes=tuple(notes),
         reference_euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in refs_cmp.items()},
@@ -261,8 +267,18 @@ def _aligned_references(recording: Recording, estimates: Mapping[str, ModuleEsti
 
 def _joint_agreement(angles: Mapping[str, FloatArray], ref_angles: Mapping[str, FloatArray],
                      strides: Sequence[tuple[int, int]] | None
-                     ) -> dict[str, dict[str, AgreementStats]]:
-    """Joint angles from the reference orientations, through the same alignment, vs ours."""
-    return {j.name: compare_angles(angles[j.name], ref_angles[j.name],
-                                   JOINT_ANGLE_NAMES[j.kind], strides=strides)
-            for j in JOINTS if j.name in angles and j.name in ref_angles}
+                     ) -> tuple[dict[str, dict[str, AgreementStats]],
+                                dict[str, dict[str, BlandAltmanPoints]]]:
+    """Joint angles from the reference orientations, through the same alignment, vs ours:
+    the statistics and the very points they were computed from (stride samples with strides)."""
+    stats: dict[str, dict[str, AgreementStats]] = {}
+    points: dict[str, dict[str, BlandAltmanPoints]] = {}
+    for j in JOINTS:
+        if j.name not in angles or j.name not in ref_angles:
+            continue
+        est, ref = angles[j.name], ref_angles[j.name]
+        for i, name in enumerate(JOINT_ANGLE_NAMES[j.kind]):
+            st, pts = bland_altman(est[:, i], ref[:, i], wrap=True, strides=strides)
+            stats.setdefault(j.name, {})[name] = st
+            points.setdefault(j.name, {})[name] = pts
+    return stats, points

@@ -5,9 +5,11 @@ integration). The first ``settle_s`` of frames are held back: if the suit is sti
 protocol's upright start), they give Eq. 1's gyro offset, each module's starting orientation
 and the chain's sensor-to-segment alignment, exactly as the batch analysis takes them from its
 initial still period; then the held frames and every later one are filtered as they come.
-A capture that starts while the patient moves has no alignment yet: it is made the next time
-every module rests for ``settle_s`` (the upright stand the protocol asks for), from the
-filtered orientations at that moment; until then there are orientations but no joint angles.
+A capture that starts while the patient moves has no alignment yet: the next time every module
+rests for ``settle_s`` (the upright stand the protocol asks for), that rest is used exactly as
+the initial one would have been — offsets, starting orientations (fresh filters: the ones run
+from a moving start may not have converged yet, τ = 8 s) and the alignment; until then there
+are orientations but no joint angles.
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ class LiveFusion:
         self._last_time: dict[str, float] = {}
         self._alignment: ChainAlignment | None = None
         self._still_since: float | None = None
+        self._still_frames: list[DataFrame] = []
         self._state = LiveState(float("nan"), {}, {}, {}, False)
 
     @property
@@ -136,7 +139,7 @@ class LiveFusion:
 
     def _align_when_still(self, frames: Sequence[DataFrame],
                           sensor: Mapping[str, FloatArray]) -> None:
-        """Align the chain once every module has rested for ``settle_s`` (no rotation above
+        """Settle again once every module has rested for ``settle_s`` (no rotation above
         ``STILL_GYRO_RAD_S``, specific force within ``STILL_ACC_M_S2`` of gravity)."""
         if "pelvis" not in sensor or len(sensor) != len(self._filters):
             return
@@ -154,11 +157,17 @@ class LiveFusion:
             t0, t1 = float(sig.time_s[0]), float(sig.time_s[-1])
         if not still:
             self._still_since = None
+            self._still_frames = []
             return
         if self._still_since is None:
             self._still_since = t0
+        self._still_frames.extend(frames)
         if t1 - self._still_since >= self.settle_s:
-            self._alignment = align_chain({s: q[None, :] for s, q in sensor.items()}, (0, 1))
+            rest, self._still_frames = self._still_frames, []
+            self._filters.clear()
+            self._settle(rest)  # fresh filters from this rest, and the alignment
+            if self._alignment is None:  # the rest did not qualify after all: keep looking
+                self._still_since = None
 
     def _run(self, frames: Sequence[DataFrame]) -> LiveState:
         assert self.config is not None

@@ -180,8 +180,12 @@ def test_calibration_capture_of_a_figure_eight() -> None:
 
 def test_a_capture_started_mid_walk_aligns_at_the_next_stand() -> None:
     """Connected while the patient walks: orientations at once, joint angles only after the
-    next upright rest — and then they agree with the batch analysis of the same samples (whose
-    alignment came from the initial stand: the difference is the stance, not the fusion)."""
+    next upright rest, which then serves as the initial one would have (offsets, fresh
+    starting orientations, alignment) — and the angles are as close to the truth as the
+    batch analysis's. Measured (right knee, RMSE vs truth): 0.87 / 0.29 / 0.71° (batch 0.83 /
+    0.22 / 0.11°). Keeping the filters run from the moving start instead is closer here
+    (0.81°), but on the emulator their baselines drifted by tens of degrees for ~10 s after
+    the alignment: they had not converged yet (τ = 8 s)."""
     frames = through_the_wire(list(device_stream(walk().recording, default_config("at"),
                                                  loop=False)))
     config = next(f for f in frames if isinstance(f, ConfigFrame))
@@ -201,5 +205,5 @@ def test_a_capture_started_mid_walk_aligns_at_the_next_stand() -> None:
     assert first_angles_t is not None, "never aligned"
     assert still_end < first_angles_t < still_end + 2.0, (still_end, first_angles_t)
     idx = sample_index(np.array(times))
-    err = np.array(angles) - full_rate().joint_angles_deg["right_knee"][idx]
-    assert np.all(np.sqrt(np.mean(err**2, axis=0)) < 1.0)  # measured 0.34° (flexion)
+    truth = walk().truth.joint_angles_deg["right_knee"][idx]
+    assert np.all(np.sqrt(np.mean((np.array(angles) - truth) ** 2, axis=0)) < 1.5)

@@ -160,6 +160,8 @@ def test_guided_figure_eight_calibration_through_the_live_link(tmp_path: Path) -
             check = c.get("/api/live/check").json()
             assert check["modules"]["left_shank"]["calibration"] == "missing"
             assert c.post("/api/live/calibration", json={"module": "M3"}).status_code == 201
+            busy = c.post("/api/live/calibration", json={"module": "M4"})  # a second tab
+            assert busy.status_code == 409 and "M3" in busy.json()["error"]["message"]
             deadline = time.monotonic() + 60
             progress = c.get("/api/live/calibration").json()
             while not progress["enough"]:

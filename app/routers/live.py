@@ -95,9 +95,13 @@ def start_calibration(body: CalibrationIn, st: State, who: CurrentPrincipal
                       ) -> dict[str, Any]:
     """Start a guided figure-eight of one module: turn it through every direction, starting
     and ending still, while the others rest; poll the progress, then finish."""
+    from app.live import CalibrationBusyError
+
     try:
         _manager(st).start_calibration(body.module)
         return dict(_manager(st).calibration_progress())
+    except CalibrationBusyError as e:
+        raise ApiError(409, "calibration_busy", str(e)) from e
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
 

@@ -1,160 +1,164 @@
-// Agreement: "can I trust these angles?" — Bland–Altman per segment and axis (bias, limits of
-// agreement, their confidence intervals as bands) beside the RMSE table, flags beside numbers.
+// Agreement: "can I trust these angles?" — Bland–Altman panels beside the RMSE table, in two
+// views: the paper's per-segment Euler angles (Eq. 10), or the joint angles a clinician reads
+// ("how well does the knee agree?" is the Joints view, filtered to the knee). Each view is
+// drawn the first time it is shown: Plotly sizes a hidden plot wrongly.
 import { getJSON } from "./api.js";
 import { h } from "./dom.js";
-import { SEGMENTS, AXES, AXIS_LABEL, JOINTS, MODULE_OF, COLUMN_LABEL, colourOf, label, sideOf,
-  fmt, columnsOf } from "./conventions.js";
-import { draw, PLOT_CONFIG, FONT, purge } from "./plots.js";
-import { segmentIssues, warnMark } from "./quality.js";
+import { SEGMENTS, AXES, AXIS_LABEL, JOINTS, JOINT_KINDS, COLUMN_LABEL, label, sideOf,
+  columnsOf, kindOf } from "./conventions.js";
+import { purge, isDrawn } from "./plots.js";
+import { drawBA, BA_HEIGHT } from "./ba_plot.js";
+import { renderTable, focusTable } from "./rmse_table.js";
 
 const BA_POINTS = 1500;
+const FOCUSED_HEIGHT = 230;  // one joint kind: two rows, room for taller panels
+// column heads of the joint grid: the three angles of hip/knee and of the ankle, in order
+const ANGLE_HEADS = ["flexion / dorsiflexion", "adduction / inversion", "internal rotation"];
 
 export function agreementTab(ctx) {
   const { id, session } = ctx;
-  const status = h("p", { class: "muted", role: "status" }, "Loading agreement…");
-  const baGrid = h("div", { class: "ba-grid" });
-  const jointNote = h("p", { class: "muted small", id: "joint-ba-note" });
+  const status = h("p", { class: "muted small", role: "status" }, "Loading agreement…");
   const table = h("table", { id: "rmse-table", class: "data-table compact rmse" });
+  const views = {
+    segments: segmentView(),
+    joints: jointView(),
+  };
+  const viewButtons = [["segments", "Segments (Eq. 10)"], ["joints", "Joints"]].map(([key, text]) =>
+    h("button", { type: "button", role: "tab", class: "subtab ba-view", id: `ba-view-${key}`,
+      "data-view": key, "aria-selected": "false", onclick: () => show(key) }, text));
+  const kindButtons = ["all", ...JOINT_KINDS].map((k) => h("button", { type: "button",
+    class: "chip ba-kind", "data-kind": k, "aria-pressed": String(k === "all"),
+    onclick: () => filter(k) }, k === "all" ? "All joints" : label(k)));
+  const kindBar = h("span", { class: "chips", role: "group", "aria-label": "Show joint", hidden: true },
+    kindButtons);
   const el = h("div", { class: "tab-panel agreement" },
     h("section", { class: "ba-section" },
-      h("h2", {}, "Bland–Altman: algorithm − reference (deg)"),
+      h("div", { class: "ba-head" },
+        h("h2", {}, "Bland–Altman: algorithm − reference (deg)"),
+        h("div", { class: "subtabs", role: "tablist", "aria-label": "Agreement of" }, viewButtons),
+        kindBar),
       h("p", { class: "muted small" }, "x: mean of the two, y: difference. Solid line: bias; "
-        + "dashed: 95 % limits of agreement; shaded: their 95 % confidence intervals."),
-      status, baGrid, jointNote),
+        + "dashed: 95 % limits of agreement; shaded: their 95 % confidence intervals. "
+        + "Reference: the on-chip DMP through the same alignment."),
+      status, views.segments.el, views.joints.el),
     h("section", { class: "rmse-section" }, h("h2", {}, "RMSE and limits of agreement"), table));
-  const plots = [];
-  let drawn = false;
 
-  async function build() {
-    let data;
+  let data = null;
+  let loading = null;
+  let active = null;
+  let kind = "all";
+
+  async function load() {
     try { data = await getJSON(`/api/sessions/${id}/agreement?points=${BA_POINTS}`); } catch (e) {
       status.textContent = `Agreement not available: ${e.message}`;
       status.className = "error-text";
       return;
     }
     const ag = data.agreement || {};
-    const quality = data.quality || session.quality || {};
-    const pts = data.bland_altman_points || {};
     status.textContent = ag.frame ? `Frame: ${ag.frame}.` : "";
-    // segments × axes, then joints × columns when the server gives their points
-    const panels = [];
-    for (const seg of SEGMENTS) {
-      for (const axis of AXES) {
-        const st = ag.segments && ag.segments[seg] && ag.segments[seg].axes
-          ? ag.segments[seg].axes[axis] : null;
-        panels.push({ name: seg, col: axis, title: `${label(seg)} — ${AXIS_LABEL[axis]}`,
-          st, p: pts[seg] && pts[seg][axis], attrs: { "data-segment": seg, "data-axis": axis } });
-      }
+    renderTable(table, ag, data.quality || session.quality || {});
+  }
+
+  async function show(key) {
+    active = key;
+    for (const b of viewButtons) {
+      const on = b.dataset.view === key;
+      b.classList.toggle("active", on);
+      b.setAttribute("aria-selected", String(on));
     }
-    const jointPts = JOINTS.filter((j) => pts[j]);
-    for (const j of jointPts) {
-      for (const c of columnsOf(j)) {
-        panels.push({ name: j, col: c, title: `${label(j)} — ${COLUMN_LABEL[c]}`,
-          st: ag.joints && ag.joints[j] && ag.joints[j][c], p: pts[j][c],
-          attrs: { "data-joint": j, "data-column": c } });
-      }
-    }
-    jointNote.textContent = jointPts.length ? "" : "Joint angles: the server gives statistics "
-      + "only (no Bland–Altman points); see the table.";
-    for (const panel of panels) {
-      const div = h("div", { class: "ba-plot", ...panel.attrs });
-      baGrid.append(h("figure", { class: `plot-cell side-${sideOf(panel.name)}` },
-        h("figcaption", {}, h("strong", {}, panel.title)), div));
-      plots.push(div);
-    }
-    await Promise.all(panels.map((panel, i) => drawBA(plots[i], panel)));
-    renderTable(table, ag, quality);
+    kindBar.hidden = key !== "joints";
+    for (const [k, v] of Object.entries(views)) v.el.hidden = k !== key;
+    focusTable(table, key, kind);
+    if (!loading) loading = load();
+    await loading;
+    if (data) await views[key].draw(data);
+  }
+
+  function filter(k) {
+    kind = k;
+    for (const b of kindButtons) b.setAttribute("aria-pressed", String(b.dataset.kind === k));
+    views.joints.filter(k);
+    focusTable(table, "joints", k);
   }
 
   return {
     el,
-    async show() { if (!drawn) { drawn = true; await build(); } },
+    async show() { await show(active || "segments"); },
     hide() {}, onTime() {}, onTimeline() {},
-    destroy() { plots.forEach(purge); },
+    destroy() { Object.values(views).forEach((v) => v.destroy()); },
   };
 }
 
-function drawBA(el, { name, st, p }) {
-  const colour = colourOf(name);
-  const traces = p && p.mean ? [{ type: "scatter", mode: "markers", x: p.mean, y: p.diff,
-    marker: { color: colour, size: 3, opacity: 0.45 }, hovertemplate: "mean %{x:.1f}°, "
-    + "diff %{y:.2f}°<extra></extra>" }] : [];
-  const shapes = [];
-  const hline = (y, dash) => {
-    if (y === null || y === undefined) return;
-    shapes.push({ type: "line", xref: "paper", x0: 0, x1: 1, y0: y, y1: y,
-      line: { color: "#1a202c", width: dash ? 1 : 1.5, dash: dash ? "dash" : "solid" } });
-  };
-  const band = (ci) => {
-    if (!Array.isArray(ci) || ci[0] === null || ci[1] === null) return;
-    shapes.push({ type: "rect", xref: "paper", x0: 0, x1: 1, y0: ci[0], y1: ci[1],
-      fillcolor: "rgba(74, 85, 104, 0.09)", line: { width: 0 }, layer: "below" });
-  };
-  if (st) {
-    band(st.bias_ci); band(st.loa_low_ci); band(st.loa_high_ci);
-    hline(st.bias, false); hline(st.loa_low, true); hline(st.loa_high, true);
+/** A grid of panels drawn once, on first show; `resize` after being hidden and shown. */
+function panelGrid(cls, panels) {
+  const grid = h("div", { class: `ba-grid ${cls}` });
+  for (const p of panels) {
+    p.div = h("div", { class: p.cls, ...p.attrs });
+    p.fig = h("figure", { class: `plot-cell side-${sideOf(p.name)}`, "data-joint-kind": p.kind },
+      h("figcaption", {}, h("strong", {}, p.title)), p.div);
+    grid.append(p.fig);
   }
-  const layout = {
-    height: 170, font: FONT, showlegend: false, hovermode: "closest",
-    paper_bgcolor: "#ffffff", plot_bgcolor: "#ffffff",
-    margin: { l: 46, r: 8, t: 6, b: 32 },
-    xaxis: { title: { text: "mean (deg)", standoff: 2 }, gridcolor: "#edf2f7", zeroline: false },
-    yaxis: { title: { text: "diff (deg)", standoff: 2 }, gridcolor: "#edf2f7", zeroline: false },
-    shapes,
+  let drawn = false;
+  return {
+    el: grid,
+    async draw(data, statsOf) {
+      if (drawn) { // a resize while hidden is not seen by Plotly: catch up now
+        for (const p of panels) if (isDrawn(p.div) && !p.fig.hidden) window.Plotly.Plots.resize(p.div);
+        return;
+      }
+      drawn = true;
+      const pts = data.bland_altman_points || {};
+      await Promise.all(panels.map((p) => drawBA(p.div, { name: p.name, st: statsOf(data.agreement || {}, p),
+        p: pts[p.name] && pts[p.name][p.col] }, p.height || BA_HEIGHT)));
+    },
+    destroy() { for (const p of panels) purge(p.div); },
   };
-  if (!traces.length) {
-    layout.annotations = [{ text: "no points", xref: "paper", yref: "paper", x: 0.5, y: 0.5,
-      showarrow: false, font: { color: "#718096" } }];
-  }
-  return draw(el, traces, layout, { ...PLOT_CONFIG, modeBarButtons: [["zoom2d", "resetScale2d",
-    "toImage"]] });
 }
 
-function statCells(st) {
-  if (!st) return [h("td", { colspan: 4, class: "muted" }, "not computable")];
-  const ci = (c) => (Array.isArray(c) ? ` [${fmt(c[0], 2)}, ${fmt(c[1], 2)}]` : "");
-  return [
-    h("td", { class: "num" }, fmt(st.rmse, 2)),
-    h("td", { class: "num", title: st.bias_ci ? `95 % CI${ci(st.bias_ci)}` : "" }, fmt(st.bias, 2),
-      st.bias_ci ? h("span", { class: "muted ci" }, ci(st.bias_ci)) : null),
-    h("td", { class: "num", title: st.ci_method || "" }, `${fmt(st.loa_low, 2)} … ${fmt(st.loa_high, 2)}`),
-    h("td", { class: "num", title: st.n_eff ? `effective n ${fmt(st.n_eff, 1)}` : "" },
-      st.n ?? "—", st.n_eff ? h("span", { class: "muted" }, ` (${fmt(st.n_eff, 0)})`) : null),
-  ];
+function segmentView() {
+  const panels = SEGMENTS.flatMap((seg) => AXES.map((axis) => ({ name: seg, col: axis,
+    title: `${label(seg)} — ${AXIS_LABEL[axis]}`, cls: "ba-plot",
+    attrs: { "data-segment": seg, "data-axis": axis } })));
+  const grid = panelGrid("ba-segments", panels);
+  return { el: grid.el, destroy: grid.destroy,
+    draw: (data) => grid.draw(data, (ag, p) => {
+      const s = ag.segments && ag.segments[p.name];
+      return s && s.axes ? s.axes[p.col] : null;
+    }) };
 }
 
-function renderTable(table, ag, quality) {
-  const head = h("thead", {}, h("tr", {}, ["", "", "RMSE", "bias [95 % CI]", "LoA low … high",
-    "n (eff.)"].map((c) => h("th", { scope: "col" }, c))));
-  const segBody = h("tbody", { "data-kind": "segments" },
-    h("tr", { class: "group" }, h("th", { colspan: 6 }, "Segments (Euler, deg)")));
-  for (const seg of SEGMENTS) {
-    const sg = (ag.segments || {})[seg];
-    const issues = segmentIssues(quality[seg]);
-    AXES.forEach((axis, i) => {
-      segBody.append(h("tr", { class: `side-${sideOf(seg)}`, "data-segment": seg, "data-axis": axis },
-        i === 0 ? h("th", { scope: "row", rowspan: 3, class: "seg-name" }, label(seg),
-          h("span", { class: "muted" }, ` ${MODULE_OF[seg]}`), " ", warnMark(issues, label(seg)),
-          sg && Number.isFinite(sg.geodesic_rmse_deg) ? h("div", { class: "muted small" },
-            `geodesic ${fmt(sg.geodesic_rmse_deg, 2)}°`) : null) : null,
-        h("td", {}, AXIS_LABEL[axis]), statCells(sg && sg.axes && sg.axes[axis])));
-    });
-  }
-  const jointBody = h("tbody", { "data-kind": "joints" },
-    h("tr", { class: "group" }, h("th", { colspan: 6 }, "Joint angles (deg)")));
-  for (const j of JOINTS) {
-    const js = (ag.joints || {})[j];
-    // a joint inherits the flags of both its segments' modules
-    const [side, kind] = j.split("_");
-    const segs = { hip: ["pelvis", `${side}_thigh`], knee: [`${side}_thigh`, `${side}_shank`],
-      ankle: [`${side}_shank`, `${side}_foot`] }[kind];
-    const issues = segs.flatMap((s) => segmentIssues(quality[s]).map((x) => `${label(s)}: ${x}`));
-    columnsOf(j).forEach((c, i) => {
-      jointBody.append(h("tr", { class: `side-${side}`, "data-joint": j, "data-column": c },
-        i === 0 ? h("th", { scope: "row", rowspan: 3, class: "seg-name" }, label(j), " ",
-          warnMark(issues)) : null,
-        h("td", {}, COLUMN_LABEL[c]), statCells(js && js[c])));
-    });
-  }
-  table.replaceChildren(head, segBody, jointBody);
+// rows: left and right of one joint next to each other (hip, hip, knee, knee, …), columns:
+// the three angles — the same reading order as a clinical gait report
+function jointView() {
+  const order = JOINT_KINDS.flatMap((k) => ["left", "right"].map((s) => `${s}_${k}`));
+  const panels = order.flatMap((j) => columnsOf(j).map((c) => ({ name: j, col: c, kind: kindOf(j),
+    title: `${label(j)} — ${COLUMN_LABEL[c]}`, cls: "ba-joint-plot",
+    attrs: { "data-joint": j, "data-angle": c } })));
+  const grid = panelGrid("ba-joints", panels);
+  const heads = ANGLE_HEADS.map((t) => h("div", { class: "col-head" }, `${t} (deg)`));
+  const el = h("div", { class: "ba-joints-view" }, h("div", { class: "ba-grid ba-angle-heads" }, heads), grid.el);
+  const note = h("p", { class: "muted small", id: "joint-ba-note" });
+  el.append(note);
+  return {
+    el,
+    destroy: grid.destroy,
+    async draw(d) {
+      const pts = d.bland_altman_points || {};
+      note.textContent = JOINTS.some((j) => pts[j]) ? "" : "This server gives joint statistics "
+        + "only (no Bland–Altman points): see the table.";
+      await grid.draw(d, (ag, p) => (ag.joints && ag.joints[p.name] ? ag.joints[p.name][p.col] : null));
+    },
+    /** Show one joint kind (taller panels) or all of them. */
+    filter(k) {
+      const height = k === "all" ? BA_HEIGHT : FOCUSED_HEIGHT;
+      for (const p of panels) {
+        p.fig.hidden = k !== "all" && p.kind !== k;
+        p.height = height;
+        if (p.fig.hidden || !isDrawn(p.div)) continue;
+        // height is the layout's own; the width follows the (possibly changed) grid cell
+        if (p.div.layout.height !== height) window.Plotly.relayout(p.div, { height });
+        window.Plotly.Plots.resize(p.div);
+      }
+    },
+  };
 }

@@ -3,7 +3,9 @@
 
 // Exactly the colours the lead's 3D scene uses, so plot and model read as one picture.
 export const COLOURS = { left: "#2b6cb0", right: "#c53030", pelvis: "#4a5568" };
-export const REFERENCE_GREY = "#1a202c";
+// The DMP reference: amber, dashed — apart from the blue, red and grey of the estimate by hue
+// and lightness (a near-black reference vanished against the pelvis grey) and by dash.
+export const REFERENCE_COLOUR = "#d69e2e";
 
 export const SEGMENTS = ["pelvis", "left_thigh", "left_shank", "left_foot",
   "right_thigh", "right_shank", "right_foot"];
@@ -26,6 +28,8 @@ export const COLUMN_LABEL = {
   flexion: "flexion", adduction: "adduction", internal_rotation: "internal rotation",
   dorsiflexion: "dorsiflexion", inversion: "inversion",
 };
+// Plot captions are one line in a half-width cell: the long name is in the legend and title.
+export const COLUMN_SHORT = { ...COLUMN_LABEL, internal_rotation: "int. rotation" };
 // The opposite direction of each positive angle, for the legend ("flexion + / extension −").
 export const COLUMN_NEGATIVE = {
   flexion: "extension", adduction: "abduction", internal_rotation: "external rotation",
@@ -57,3 +61,5 @@ export function fmt(x, digits = 1) {
   const s = x.toFixed(digits);
   return /^-0\.?0*$/.test(s) ? s.slice(1) : s;  // "-0.0" reads like a sign error
 }
+/** "flexion / adduction / int. rotation": the short angle list of a plot caption. */
+export function jointAngles(joint) { return columnsOf(joint).map((c) => COLUMN_SHORT[c]).join(" / "); }

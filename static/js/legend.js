@@ -26,5 +26,6 @@ export function legend() {
       h("p", {}, "Line styles: solid = flexion / dorsiflexion, dashed = adduction / inversion, "
         + "dotted = internal rotation. Segment Euler angles (paper Eq. 10): x roll, y pitch, "
         + "z yaw of each module in the body panel frame (X anterior, Y left, Z up)."),
-      h("p", {}, "Grey bands: still periods. Purple dotted lines: event markers.")));
+      h("p", {}, "Segments tab: solid = algorithm (double-stage fusion), amber dashed = DMP "
+        + "reference. Grey bands: still periods. Purple dotted lines: event markers.")));
 }

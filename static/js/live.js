@@ -2,10 +2,11 @@
 // follows the patient, the last 10 s of the six joints, recording start/stop and markers.
 import { getJSON, postJSON } from "./api.js";
 import { h } from "./dom.js";
-import { JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label } from "./conventions.js";
+import { JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label, jointTitle } from "./conventions.js";
 import { draw, timeLayout, purge, isDrawn } from "./plots.js";
 import { Viewer } from "./viewer.js";
-import { renderCheck } from "./live_check.js";
+import { renderCheck, calibrationOffer, modulesToCalibrate } from "./live_check.js";
+import { calibrationPanel } from "./calibration.js";
 
 const DISPLAY_HZ = 20;
 const WINDOW_S = 10;
@@ -28,7 +29,20 @@ export function mountLive(root) {
   let socketTimer = 0;
 
   const link = h("div", { id: "live-link", class: "link-bar", role: "region", "aria-label": "Link health" });
-  const check = h("section", { id: "live-check", class: "card check-card" }, h("p", { class: "muted" }, "Checking…"));
+  // the check body is rebuilt every second; the calibration panel and its offer are not,
+  // so a button is never replaced under the operator's pointer
+  const checkBody = h("div", { class: "check-body" }, h("p", { class: "muted" }, "Checking…"));
+  let need = [];
+  const calPanel = calibrationPanel({ onChange: (state) => {
+    offer.update(need, calPanel.busy());
+    if (state === "done") refreshCheck();  // the new record changes the module's state now
+  } });
+  const offer = calibrationOffer((code) => {
+    if (calPanel.busy()) return;
+    check.scrollTop = 0;
+    calPanel.start(code);
+  });
+  const check = h("section", { id: "live-check", class: "card check-card" }, calPanel.el, checkBody, offer.el);
   const subject = h("input", { type: "text", id: "live-subject", placeholder: "subject code", size: 12 });
   const connect = h("button", { id: "live-connect", class: "button primary", type: "button" }, "Connect and record");
   const stop = h("button", { id: "live-stop", class: "button danger", type: "button", hidden: true }, "■ Stop recording");
@@ -43,10 +57,14 @@ export function mountLive(root) {
     ["hip", "knee", "ankle"].flatMap((k) => ["left", "right"].map((side) => {
       const j = `${side}_${k}`;
       plots[j] = h("div", { class: "live-plot", "data-joint": j });
-      return h("figure", { class: `plot-cell side-${side}` }, h("figcaption", {}, h("strong", {}, label(j)),
-        ` — ${columnsOf(j).map((c) => COLUMN_LABEL[c]).join(" / ")} (deg), last ${WINDOW_S} s`), plots[j]);
+      // the name only: a quarter-width cell has no room for the angles (the key above says them)
+      return h("figure", { class: `plot-cell side-${side}` }, h("figcaption", { title: jointTitle(j) },
+        h("strong", {}, label(j))), plots[j]);
     })));
   const plotNote = h("p", { class: "muted small", id: "live-plot-note" });
+  const lineKey = h("p", { class: "line-key", title: `the last ${WINDOW_S} s, degrees` },
+    h("span", { class: "key solid" }), "flexion / dorsiflexion ", h("span", { class: "key dash" }),
+    "adduction / inversion ", h("span", { class: "key dot" }), "int. rotation");
 
   root.append(h("div", { class: "page live-page" },
     link,
@@ -55,7 +73,7 @@ export function mountLive(root) {
     h("div", { class: "live-grid" }, check,
       h("section", { class: "live-3d" }, viewerBox,
         h("p", { class: "caption" }, "The model follows the patient by itself. Left blue, right red.")),
-      h("section", { class: "live-plot-section" }, plotNote, plotGrid))));
+      h("section", { class: "live-plot-section" }, lineKey, plotNote, plotGrid))));
 
   // ---- link health: redrawn on every message and by a watchdog, so silence shows as loss
   function renderLink() {
@@ -150,20 +168,28 @@ export function mountLive(root) {
       if (st.active) {
         if (calibrated === null && sessionId) loadCalibration();
         const c = await getJSON("/api/live/check");
-        if (gen === generation) renderCheck(check, c, calibrated);
+        if (gen === generation) {
+          renderCheck(checkBody, c, calibrated);
+          need = modulesToCalibrate(c, calibrated);
+          offer.update(need, calPanel.busy());
+        }
       } else {
-        check.replaceChildren(h("h2", {}, "Pre-recording check"),
+        need = [];
+        offer.update(need, null);
+        checkBody.replaceChildren(h("h2", {}, "Pre-recording check"),
           h("p", {}, "The suit is not connected. Put the modules on, switch them on, then "
             + "press “Connect and record”."));
       }
     } catch (e) {
       if (e.status !== 409 && e.message !== "stale") {  // 409: stopped between the two requests; next poll says so
-        check.replaceChildren(h("h2", {}, "Pre-recording check"),
+        checkBody.replaceChildren(h("h2", {}, "Pre-recording check"),
           h("p", { class: "error-text" }, `Check not available: ${e.message}`));
       }
     }
+    clearTimeout(pollTimer);  // refreshCheck may have run a poll beside this one
     if (alive) pollTimer = setTimeout(poll, 1000);
   }
+  function refreshCheck() { clearTimeout(pollTimer); poll(); }
 
   // the scene may not exist for a moment after the start: retry while the capture runs
   async function openViewer() {
@@ -189,7 +215,8 @@ export function mountLive(root) {
     if (on) {
       plotNote.textContent = "Joint angles appear once the subject has stood still for the alignment.";
       if (!viewer) openViewer();
-    } else if (viewer) {
+    } else if (calPanel.busy()) calPanel.cancel();  // no frames arrive any more
+    if (!on && viewer) {
       viewer.close(); viewer = null;
       viewerBox.replaceChildren(h("div", { class: "viewer-placeholder" }, "Not connected."));
     }
@@ -214,6 +241,7 @@ export function mountLive(root) {
   stop.addEventListener("click", async () => {
     stop.disabled = true;
     generation += 1;
+    if (calPanel.busy()) await calPanel.cancel();
     try {
       const r = await postJSON("/api/live/stop", {});
       setRunning(false);
@@ -243,6 +271,7 @@ export function mountLive(root) {
     clearTimeout(pollTimer); clearTimeout(socketTimer);
     if (ws) { ws.onclose = null; ws.close(); }
     if (viewer) viewer.close();
+    calPanel.destroy();
     JOINTS.forEach((j) => purge(plots[j]));
   };
 }

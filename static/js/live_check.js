@@ -1,5 +1,6 @@
 // The pre-recording check: per module present / still / gravity / field as green, amber or
-// red, the server's problems in words, and what to do about a missing calibration.
+// red, the server's problems in words, and the "Calibrate M3" offer for each module whose
+// calibration is missing or stale (the guided capture itself is calibration.js).
 import { h } from "./dom.js";
 import { SEGMENTS, MODULE_OF, label, sideOf } from "./conventions.js";
 
@@ -40,49 +41,94 @@ export function fieldWarnings(fc) {
   return [];
 }
 
-/** Render into `box` from a /api/live/check answer and the session's calibrated modules. */
+// "M1 (pelvis) is moving: stand still" × 7 would push everything else out of the card: the
+// same sentence for several modules becomes one line naming them (the table has the detail)
+const MOVING = /^(M\d) \([^)]*\) is moving: stand still$/;
+function groupProblems(problems) {
+  const moving = problems.map((p) => MOVING.exec(p)).filter(Boolean).map((m) => m[1]);
+  if (moving.length < 2) return problems;
+  const rest = problems.filter((p) => !MOVING.test(p));
+  return [`${moving.join(", ")} ${moving.length === 7 ? "(all modules) " : ""}are moving: stand still`, ...rest];
+}
+
+/** "missing" | "stale" | "ok" for one module: the check's own word when it gives one (it also
+ *  knows when today's field disagrees with the record), else the session's calibrated list. */
+export function calibrationState(m, code, calibrated) {
+  if (m && typeof m.calibration === "string") return m.calibration;
+  if (!Array.isArray(calibrated)) return null;
+  return calibrated.includes(code) ? "ok" : "missing";
+}
+
+/** Modules that need a figure-eight: [{code, seg, state, warn}]. */
+export function modulesToCalibrate(check, calibrated) {
+  const mods = (check && check.modules) || {};
+  const out = [];
+  for (const seg of SEGMENTS) {
+    const m = mods[seg];
+    const code = (m && m.module) || MODULE_OF[seg];
+    const state = calibrationState(m, code, calibrated);
+    const warn = fieldWarnings(m && m.field_check);
+    if (state === "missing" || state === "stale") out.push({ code, seg, state, warn });
+  }
+  return out;
+}
+
+function calCell(state) {
+  if (state === "ok") return level("ok", "ok", "calibration stored and consistent with today's field");
+  if (state === "stale") return level("warn", "stale", "old, or today's field disagrees with it: repeat the figure-eight");
+  if (state === "missing") return level("bad", "missing", "no calibration stored: do the figure-eight");
+  return level("", "…", "calibration not known yet");
+}
+
+/** Render into `box` from a /api/live/check answer and the session's calibrated modules.
+ *  Rebuilt every second, so it holds nothing interactive (a click on a node that is
+ *  replaced mid-press is lost); the calibrate buttons live in calibrationOffer. */
 export function renderCheck(box, check, calibrated) {
   const mods = check.modules || {};
   const rows = SEGMENTS.map((seg) => {
     const m = mods[seg] || { module: MODULE_OF[seg], present: 0 };
-    return h("tr", { class: `side-${sideOf(seg)}`, "data-module": m.module || MODULE_OF[seg] },
-      h("th", { scope: "row" }, `${m.module || MODULE_OF[seg]} `, h("span", { class: "muted" }, label(seg))),
-      presentCell(m), stillCell(m), gravityCell(m), fieldCell(m), calCell(m.module || MODULE_OF[seg]));
+    const code = m.module || MODULE_OF[seg];
+    return h("tr", { class: `side-${sideOf(seg)}`, "data-module": code },
+      h("th", { scope: "row" }, `${code} `, h("span", { class: "muted" }, label(seg))),
+      presentCell(m), stillCell(m), gravityCell(m), fieldCell(m),
+      calCell(calibrationState(mods[seg], code, calibrated)));
   });
-  function calCell(code) {
-    if (!Array.isArray(calibrated)) return level("", "…", "calibration not known yet");
-    return calibrated.includes(code) ? level("ok", "✓", "calibrated")
-      : level("warn", "⚠", "calibration missing or stale — do a figure-eight with this module");
-  }
-  // one line for all modules that need it: seven identical sentences would bury the rest
-  const need = [];
-  for (const seg of SEGMENTS) {
-    const code = (mods[seg] && mods[seg].module) || MODULE_OF[seg];
-    const warn = fieldWarnings(mods[seg] && mods[seg].field_check);
-    const missing = Array.isArray(calibrated) && !calibrated.includes(code);
-    if (missing || warn.length) need.push({ code, seg, warn });
-  }
-  const guidance = need.length ? [h("li", { "data-modules": need.map((n) => n.code).join(" ") },
-    h("strong", {}, need.map((n) => `${n.code} (${label(n.seg)})`).join(", ")), ": ",
-    "calibration missing or stale — do a figure-eight with ",
-    need.length > 1 ? "each of these modules." : "this module.",
-    need.filter((n) => n.warn.length).map((n) => h("div", { class: "muted small" },
-      `${n.code}: ${n.warn.join("; ")}`)))] : [];
   box.replaceChildren(
     h("h2", {}, "Pre-recording check ", h("span", { class: `badge ${check.ready ? "state-ready" : "state-failed"}`,
       id: "live-ready" }, check.ready ? "ready to record" : "not ready")),
     h("table", { class: "data-table compact check-table" },
       h("thead", {}, h("tr", {}, [["Module", ""], ["Frames", "share of frames received"], ["Still", ""],
         ["|g|", "accelerometer norm, m/s² (9.81 at rest)"], ["|B|", "magnetic field norm, µT"],
-        ["Cal.", "magnetometer calibration stored"]]
+        ["Cal.", "magnetometer calibration: ok, stale or missing"]]
         .map(([c, tip]) => h("th", { scope: "col", title: tip }, c)))), h("tbody", {}, rows)),
     check.problems && check.problems.length
-      ? h("ul", { class: "problems", id: "live-problems" }, check.problems.map((p) => h("li", {}, p)))
-      : h("p", { class: "ok-text", id: "live-problems" }, "No problems found."),
-    guidance.length ? h("div", { class: "calibration-guidance", id: "calibration-guidance" },
-      h("ul", {}, guidance),
-      h("p", { class: "muted small" }, "How: move the module slowly through a figure-eight "
-        + "(all orientations) away from metal for about 30 s. The guided capture is not on this "
-        + "page yet: record it with the gaitdash command line, or store a calibration record "
-        + "with PUT /api/modules/{code}/calibration.")) : null);
+      ? h("ul", { class: "problems", id: "live-problems" }, groupProblems(check.problems).map((p) => h("li", {}, p)))
+      : h("p", { class: "ok-text", id: "live-problems" }, "No problems found."));
+}
+
+/** The "Calibrate M3" offer: one button per module whose calibration is missing or stale.
+ *  `update(need, busy)` rebuilds only when the list or the running capture changes. */
+export function calibrationOffer(onCalibrate) {
+  const el = h("div", { class: "calibration-guidance", id: "calibration-guidance", hidden: true });
+  let key = null;
+  function update(need, busy) {
+    const k = JSON.stringify([need, busy]);
+    if (k === key) return;
+    key = k;
+    el.hidden = !need.length;
+    if (!need.length) { el.replaceChildren(); return; }
+    el.replaceChildren(
+      h("p", { class: "cal-offer-head" }, h("strong", {}, "Magnetometer calibration"),
+        need.length > 1 ? ` needed for ${need.length} modules` : " needed",
+        " — a guided figure-eight of about 30 s each, one module at a time."),
+      h("ul", { class: "cal-offer", "data-modules": need.map((n) => n.code).join(" ") },
+        need.map((n) => h("li", { "data-module": n.code },
+          h("button", { class: "button calibrate-module", type: "button", "data-module": n.code,
+            disabled: Boolean(busy), title: busy ? `finish or cancel ${busy} first` : "",
+            onclick: () => onCalibrate(n.code) }, `Calibrate ${n.code}`),
+          h("span", {}, ` ${label(n.seg)} `),
+          h("span", { class: `badge ${n.state === "missing" ? "state-failed" : "state-analysing"}` }, n.state),
+          n.warn.length ? h("div", { class: "muted small" }, n.warn.join("; ")) : null))));
+  }
+  return { el, update };
 }

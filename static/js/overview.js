@@ -1,8 +1,8 @@
 // Overview: "how does this patient walk?" — the 3D model beside the six joints (rows hip /
 // knee / ankle, columns Left / Right) and the numeric value of every joint angle at the cursor.
 import { h } from "./dom.js";
-import { JOINT_KINDS, JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label, sideOf, fmt }
-  from "./conventions.js";
+import { JOINT_KINDS, JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label, sideOf, fmt,
+  jointAngles, jointTitle } from "./conventions.js";
 import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, valueAt, purge, isDrawn, timeShapes }
   from "./plots.js";
 import { Viewer, viewerToggles } from "./viewer.js";
@@ -20,8 +20,7 @@ export function overviewTab(ctx) {
       const el = h("div", { class: "joint-plot", "data-joint": j, "data-side": side });
       plots[j] = el;
       return h("figure", { class: `plot-cell side-${side}` },
-        h("figcaption", {}, h("strong", {}, label(j)),
-          ` — ${columnsOf(j).map((c) => COLUMN_LABEL[c]).join(" / ")}`), el);
+        h("figcaption", { title: jointTitle(j) }, h("strong", {}, label(j)), ` — ${jointAngles(j)}`), el);
     })));
 
   const empty = h("p", { class: "error-text", id: "joints-empty" });
@@ -29,10 +28,11 @@ export function overviewTab(ctx) {
   const readoutTime = h("span", { id: "readout-time" }, "");
   const readout = h("table", { id: "readout", class: "data-table compact readout" },
     h("caption", {}, "Joint angles at the cursor (deg) ", readoutTime),
+    // hip/knee name on top, the ankle's own name under it: no header breaks mid-phrase
     h("thead", {}, h("tr", {}, h("th", {}, "Joint"),
-      h("th", { title: "ankle: dorsiflexion" }, "Flexion / dorsifl. +"),
-      h("th", { title: "ankle: inversion" }, "Adduction / inversion +"),
-      h("th", {}, "Int. rotation +"))),
+      h("th", {}, "Flexion +", h("span", { class: "sub" }, "ankle: dorsiflexion +")),
+      h("th", {}, "Adduction +", h("span", { class: "sub" }, "ankle: inversion +")),
+      h("th", {}, "Int. rotation +", h("span", { class: "sub" }, "all joints")))),
     h("tbody", {}, JOINTS.map((j) => h("tr", { class: `side-${sideOf(j)}` },
       h("th", { scope: "row" }, label(j)), columnsOf(j).map((c) => {
         const td = h("td", { "data-joint": j, "data-column": c }, "—");

@@ -1,7 +1,7 @@
 // Segments: the paper's Fig. 4 — 7 segments × (x roll, y pitch, z yaw), the double-stage
 // estimate against the reference (DMP) on one shared, linked time axis.
 import { h } from "./dom.js";
-import { SEGMENTS, AXES, AXIS_LABEL, MODULE_OF, colourOf, label, sideOf, REFERENCE_GREY }
+import { SEGMENTS, AXES, AXIS_LABEL, MODULE_OF, colourOf, label, sideOf, REFERENCE_COLOUR }
   from "./conventions.js";
 import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, purge, isDrawn, timeShapes }
   from "./plots.js";
@@ -29,7 +29,7 @@ export function segmentsTab(ctx) {
   }
   const el = h("div", { class: "tab-panel segments" },
     h("p", { class: "line-key" }, h("span", { class: "key solid" }), "algorithm (double-stage fusion) ",
-      h("span", { class: "key dash ref" }), "reference (on-chip DMP) ",
+      h("span", { class: "key dash ref" }), "DMP reference (on-chip) ",
       h("span", { class: "key still" }), "still period", note),
     h("div", { class: "euler-grid" }, cells));
 
@@ -53,8 +53,8 @@ export function segmentsTab(ctx) {
     return Promise.all(plots.map((p, i) => {
       const { segment, axis } = p.dataset;
       const traces = [
-        ...seriesTraces(ref && ref.series[segment], [axis], { colour: REFERENCE_GREY,
-          dashes: ["dash"], names: ["reference"], width: 1.2, opacity: 0.8 }),
+        ...seriesTraces(ref && ref.series[segment], [axis], { colour: REFERENCE_COLOUR,
+          dashes: ["dash"], names: ["DMP reference"], width: 1.5 }),
         ...seriesTraces(est && est.series[segment], [axis], { colour: colourOf(segment),
           names: ["algorithm"], width: 1.8 }),
       ];

@@ -29,8 +29,9 @@ export function mountSessions(root) {
       h("h1", {}, "Sessions"),
       h("div", { class: "filters" },
         h("label", {}, "Search ", filters.q), h("label", {}, "Subject ", filters.subject),
-        h("label", {}, "State ", filters.state), h("label", {}, "From ", filters.since),
-        h("label", {}, "Until ", filters.until)),
+        h("label", {}, "State ", filters.state),
+        h("span", { class: "date-range" }, h("label", {}, "From ", filters.since),
+          h("label", {}, "Until ", filters.until))),
       h("div", { class: "table-scroll" }, table), status),
     uploadBox));
 

@@ -3,6 +3,7 @@
 // applied time) and at most ~60 per second, so a fast scrub never queues up stale times.
 import { postJSON } from "./api.js";
 import { h, clear } from "./dom.js";
+import { fitFrame } from "./frame_fit.js";
 
 const MIN_INTERVAL_MS = 1000 / 60;
 const REPLY_TIMEOUT_MS = 250;
@@ -14,11 +15,13 @@ export class Viewer {
     this.info = null; this.ws = null; this.closed = false;
     this.pending = null; this.inFlight = 0; this.lastSent = 0; this.timer = 0;
     this.toggles = {};
+    this._unfit = () => {};
     this._onHide = () => this.close();
     window.addEventListener("pagehide", this._onHide);
   }
 
   async open() {
+    this._unfit();
     clear(this.container);
     this.container.append(h("div", { class: "viewer-placeholder", id: "viewer-status" },
       "Opening the 3D view…"));
@@ -32,8 +35,10 @@ export class Viewer {
     }
     if (this.closed) { this._delete(); return false; }
     clear(this.container);
-    this.container.append(h("iframe", { id: "viewer-frame", src: this.info.url,
-      title: "3D view of the subject", loading: "eager" }));
+    const frame = h("iframe", { id: "viewer-frame", src: this.info.url,
+      title: "3D view of the subject", loading: "eager" });
+    this.container.append(frame);
+    this._unfit = fitFrame(this.container, frame);
     this._connect();
     if (this.onInfo) this.onInfo(this.info);
     return true;
@@ -87,6 +92,7 @@ export class Viewer {
     if (this.closed) return;
     this.closed = true;
     clearTimeout(this.timer);
+    this._unfit();
     window.removeEventListener("pagehide", this._onHide);
     if (this.ws) { this.ws.onclose = null; this.ws.close(); this.ws = null; }
     this._delete();
