@@ -151,8 +151,9 @@ class Viewer:
         srv.scene.set_up_direction("+z")
         # front-right, a little above the hips: the sagittal swing and both legs in view
         h = self.dims.hip_height_m
-        srv.initial_camera.position = (1.45 * h, -1.25 * h, 1.05 * h)
-        srv.initial_camera.look_at = (0.0, 0.0, 0.5 * h)
+        srv.initial_camera.position = (1.75 * h, -1.05 * h, 0.95 * h)
+        srv.initial_camera.look_at = (0.0, 0.0, 0.62 * h)
+        srv.initial_camera.fov = np.radians(55.0)  # viser's 75° leaves the body small
         srv.scene.add_grid("/ground", width=4.0, height=4.0, plane="xy", cell_size=0.25,
                            section_size=1.0)
         srv.scene.add_frame("/earth", axes_length=0.25, axes_radius=0.006)

@@ -11,6 +11,7 @@ and 1920×1080 go to ``$GAITDASH_SCREENSHOTS`` (CI keeps them) or the test's tem
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import shutil
@@ -42,6 +43,7 @@ if not Path(CHROMIUM).exists():
     pytest.skip(reason, allow_module_level=True)
 
 from playwright.sync_api import Browser, Page, expect, sync_playwright  # noqa: E402
+from playwright.sync_api import Error as PlaywrightError  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +107,12 @@ def _wait_points(page: Page, selector: str, count: int, timeout_s: float = 60) -
 
 def _shot(page: Page, shots: Path, name: str) -> None:
     w, h = page.viewport_size["width"], page.viewport_size["height"]  # type: ignore[index]
+    # viser warns about software WebGL (SwiftShader, this machine has no GPU): a toast over
+    # the model that a clinic's browser does not show — closed for the picture
+    for frame in page.frames[1:]:
+        for button in frame.locator("button.mantine-Notification-closeButton").all():
+            with contextlib.suppress(PlaywrightError):
+                button.click(timeout=500)
     page.screenshot(path=str(shots / f"{name}-{w}x{h}.png"))
 
 

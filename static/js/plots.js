@@ -1,6 +1,6 @@
 // Plotly helpers shared by every plot: one look (fonts ≥ 12 px, minimal modebar), SVG
-// `scatter` only (27 WebGL contexts would exhaust the browser), a cursor that is shape 0 of
-// every time plot, still periods and events as shapes, linked zoom across a group of plots.
+// `scatter` only (27 WebGL contexts would exhaust the browser), a cursor line over every time
+// plot, still periods and events as shapes, linked zoom across a group of plots.
 
 const Plotly = () => window.Plotly;
 
@@ -12,10 +12,11 @@ export const PLOT_CONFIG = {
 export const FONT = { family: "system-ui, -apple-system, 'Segoe UI', Roboto, sans-serif",
   size: 12, color: "#1a202c" };
 
-/** Shapes of a time plot: [0] is the cursor (moved by relayout), then stills and events. */
+/** Shapes of a time plot: still periods and events. The cursor is not a shape: moving a
+ *  shape is a Plotly relayout (a redraw of the whole plot), far too slow for 21 plots at 60
+ *  Hz; it is a DOM line over the plot area (see `Cursors`). `t` is kept for callers. */
 export function timeShapes(t, timeline) {
-  const shapes = [{ type: "line", xref: "x", yref: "paper", x0: t, x1: t, y0: 0, y1: 1,
-    line: { color: "#111827", width: 1.5 } }];
+  const shapes = [];
   for (const [a, b] of (timeline && timeline.still_periods) || []) {
     shapes.push({ type: "rect", xref: "x", yref: "paper", x0: a, x1: b, y0: 0, y1: 1,
       fillcolor: "rgba(113, 128, 150, 0.16)", line: { width: 0 }, layer: "below" });
@@ -74,13 +75,16 @@ export function isDrawn(el) { return Boolean(el && el._fullLayout && el.data); }
 
 export function purge(el) { if (isDrawn(el) && Plotly()) Plotly().purge(el); }
 
-/** Move the cursor (shape 0) on many plots; only plots on screen are touched while playing. */
+/** The cursor on many plots: one absolutely placed line per plot, moved with a CSS
+ *  transform from the plot's own x axis (data → pixels) once per animation frame, however
+ *  many times the scrubber fires. Off-screen plots catch up when they scroll into view;
+ *  a zoom or resize re-places the line (plotly_afterplot). */
 export class Cursors {
   constructor() {
     this.els = new Set();
     this.visible = new Set();
     this.t = 0;
-    this.last = -1;
+    this.frame = 0;
     this.observer = new IntersectionObserver((entries) => {
       for (const e of entries) {
         if (e.isIntersecting) { this.visible.add(e.target); this._move(e.target); }
@@ -88,21 +92,48 @@ export class Cursors {
       }
     });
   }
-  add(el) { this.els.add(el); this.observer.observe(el); }
-  clear() { this.observer.disconnect(); this.els.clear(); this.visible.clear(); }
-  /** exact=false while playing: at most ~20 updates/s, off-screen plots catch up on scroll. */
+  add(el) {
+    if (this.els.has(el)) return;
+    this.els.add(el);
+    this.observer.observe(el);
+    if (el.on) el.on("plotly_afterplot", () => this._move(el));
+    this._move(el);
+  }
+  clear() {
+    this.observer.disconnect(); this.els.clear(); this.visible.clear();
+    cancelAnimationFrame(this.frame); this.frame = 0;
+  }
+  /** `exact`: also the plots off screen (on pause); either way at most once per frame. */
   set(t, exact) {
     this.t = t;
-    const now = performance.now();
-    if (!exact && now - this.last < 50) return;
-    this.last = now;
-    for (const el of exact ? this.els : this.visible) this._move(el);
+    this.exact = this.exact || exact;
+    if (this.frame) return;
+    this.frame = requestAnimationFrame(() => {
+      this.frame = 0;
+      const all = this.exact;
+      this.exact = false;
+      for (const el of all ? this.els : this.visible) this._move(el);
+    });
   }
   _move(el) {
-    if (!isDrawn(el)) return;
-    const s = el.layout.shapes && el.layout.shapes[0];
-    if (s && s.x0 === this.t) return;
-    Plotly().relayout(el, { "shapes[0].x0": this.t, "shapes[0].x1": this.t });
+    const fl = el._fullLayout;
+    const xa = fl && fl.xaxis;
+    if (!xa || !xa.l2p || !fl._size) return;
+    let line = el.querySelector(":scope > .plot-cursor");
+    if (!line) {
+      line = document.createElement("div");
+      line.className = "plot-cursor";
+      line.setAttribute("aria-hidden", "true");
+      if (getComputedStyle(el).position === "static") el.style.position = "relative";
+      el.append(line);
+    }
+    const x = xa.l2p(this.t);
+    const inside = Number.isFinite(x) && x >= 0 && x <= xa._length;
+    line.style.display = inside ? "" : "none";
+    line.style.top = `${fl._size.t}px`;
+    line.style.height = `${fl._size.h}px`;
+    line.style.transform = `translateX(${fl._size.l + x}px)`;
+    line.dataset.t = String(this.t);
   }
 }
 
