@@ -222,7 +222,12 @@ def test_a_share_request_never_reaches_viser(app_client: Any) -> None:
         ws.send_bytes(_camera_message())   # sent after them: proves the pipe delivers
         assert connected.wait(10), "the camera message did not reach viser"
         time.sleep(0.3)
+        ws.close(1000)
+        deadline = time.monotonic() + 10  # let the proxy finish before the client tears down
+        while viewer.connections and time.monotonic() < deadline:
+            time.sleep(0.05)
     assert reached == []
+    assert viewer.connections == 0
 
 
 def _listening_addresses(port: int) -> list[str]:

@@ -43,6 +43,10 @@ EXPORT_MAX_FRAMES = 7500
 EXPORT_FPS = 25.0
 
 
+#: upstream closing handshakes in flight (kept referenced until done)
+_closing: set[asyncio.Future[None]] = set()
+
+
 @lru_cache(maxsize=1)
 def _viser_client_page() -> str:
     import viser
@@ -202,13 +206,19 @@ async def viser_proxy(ws: WebSocket, viewer_id: str) -> None:
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
-        for task in tasks:
-            task.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-        await upstream.close()
+        # bookkeeping first and without awaiting: a cancelled handler (server shutdown) must
+        # not leave the viewer counted as watched or the socket in the registry
         viewer.connections -= 1
         viewer.last_seen = time.monotonic()
         st.sockets.remove(who, ws)
+        for task in tasks:
+            task.cancel()
+        # the upstream closing handshake runs on its own, so cancelling this handler cannot
+        # leave viser a half-open connection
+        closing = asyncio.ensure_future(upstream.close())
+        _closing.add(closing)
+        closing.add_done_callback(_closing.discard)
+        await asyncio.gather(*tasks, return_exceptions=True)
         with contextlib.suppress(RuntimeError):  # already closed by the client
             await ws.close()
 
