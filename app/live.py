@@ -209,9 +209,29 @@ class LiveManager:
                 problems.append(f"{sig.module} ({seg}) is moving: stand still")
         missing = {f"M{i + 1}" for i in range(7)} - {s.module for s in rec.modules.values()}
         problems += [f"{m} is not streaming" for m in sorted(missing)]
+        out["swaps"] = self._swap_check(frames)
+        problems += out["swaps"]["suspects"]
         out["problems"] = problems
         out["ready"] = not problems and stats.state == "open"
         return out
+
+    def _swap_check(self, frames: list[Any]) -> dict[str, Any]:
+        """Suspected module swaps over the recent frames (``fusion.swaps``): it needs a few
+        steps of walking, so standing it says so instead of judging."""
+        from fusion.swaps import suspected_swaps
+        from hardware.decoded import frames_to_recording
+
+        rec = frames_to_recording(frames, self._config)
+        gyr = {seg: g for seg, sig in rec.modules.items()
+               if (g := sig.gyro_rates()) is not None}
+        rate = self._config.sample_rate_hz / self._config.stream_divider
+        if len({len(g) for g in gyr.values()}) != 1:
+            return {"walking": False, "suspects": [],
+                    "note": "modules do not share the window: swap check skipped"}
+        result = suspected_swaps(gyr, rate)
+        return {"walking": result.walking, "suspects": result.suspects,
+                "note": None if result.walking else "walk a few steps to check that no "
+                "modules are swapped (left/right, thigh/shank)"}
 
     # ------------------------------------------------------- guided figure-eight calibration
 

@@ -103,7 +103,14 @@ export function renderCheck(box, check, calibrated) {
         .map(([c, tip]) => h("th", { scope: "col", title: tip }, c)))), h("tbody", {}, rows)),
     check.problems && check.problems.length
       ? h("ul", { class: "problems", id: "live-problems" }, groupProblems(check.problems).map((p) => h("li", {}, p)))
-      : h("p", { class: "ok-text", id: "live-problems" }, "No problems found."));
+      : h("p", { class: "ok-text", id: "live-problems" }, "No problems found."),
+    // the swap check needs a few steps: standing, it says so instead of judging
+    check.swaps && check.swaps.note
+      ? h("p", { class: "muted", id: "live-swap-note" }, check.swaps.note)
+      : check.swaps && check.swaps.walking && !check.swaps.suspects.length
+        ? h("p", { class: "ok-text", id: "live-swap-note" },
+          "Walking: no modules look swapped (shanks and feet by side, thighs above shanks).")
+        : "");
 }
 
 /** The "Calibrate M3" offer: one button per module whose calibration is missing or stale.
