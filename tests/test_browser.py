@@ -112,7 +112,7 @@ def _shot(page: Page, shots: Path, name: str) -> None:
     for frame in page.frames[1:]:
         for button in frame.locator("button.mantine-Notification-closeButton").all():
             with contextlib.suppress(PlaywrightError):
-                button.click(timeout=500)
+                button.dispatch_event("click")
     page.screenshot(path=str(shots / f"{name}-{w}x{h}.png"))
 
 
@@ -199,6 +199,16 @@ def test_session_view_plots_have_data_and_the_3d_model_follows_the_scrubber(
           f"back at 1 s vs first look: {unchanged.mean() * 100:.2f} %")
     assert changed.mean() > 0.005, "the model did not move when the scrubber moved"
     assert unchanged.mean() < changed.mean() / 5, "the same time did not give the same pose"
+    # the layers: reference ghost, sensor axes, Eq. 11 trails — each changes the picture
+    before = scrub_to(6.0)
+    for toggle in ("#toggle-ghost", "#toggle-axes", "#toggle-trails"):
+        page.check(toggle)
+    page.wait_for_timeout(1500)
+    layered = _image(viewer.screenshot())
+    assert (np.abs(layered - before).max(axis=2) > 40).mean() > 0.002, "toggles had no effect"
+    _shot(page, shots, "overview-layers")
+    for toggle in ("#toggle-ghost", "#toggle-axes", "#toggle-trails"):
+        page.uncheck(toggle)
     readout = page.locator("#readout").inner_text()
     assert "knee" in readout.lower() and any(ch.isdigit() for ch in readout)
     _shot(page, shots, "overview")
