@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -126,10 +127,17 @@ class LiveManager:
     def _consume(self) -> None:
         assert self._link is not None and self._fusion is not None
         tick = self._snapshot.tick
+        last_health = time.monotonic()
         while not self._stop.is_set():
             frames = self._link.read_frames(timeout=0.05)
             if not frames:
+                # no data: the link's health still changes (unplugged, reconnecting) and must
+                # reach the page rather than the last "open" seen
+                if time.monotonic() - last_health > 0.25:
+                    last_health = time.monotonic()
+                    self._snapshot = replace(self._snapshot, link=self._link_health())
                 continue
+            last_health = time.monotonic()
             data = [f for f in frames if hasattr(f, "modules")]
             self._frames += len(data)
             self._recent.extend(data)
@@ -143,7 +151,6 @@ class LiveManager:
             except Exception:  # a bad chunk must not end the capture; the journal has it
                 log.exception("live fusion failed on a chunk")
                 continue
-            stats = self._link.stats()
             tick += 1
             self._snapshot = LiveSnapshot(
                 tick=tick, session_id=self._session_id,
@@ -151,10 +158,15 @@ class LiveManager:
                 sensors={k: _floats(v) for k, v in state.sensor_quat.items()},
                 segments={k: _floats(v) for k, v in state.segment_quat.items()},
                 joints={k: _floats(v) for k, v in state.joint_angles_deg.items()},
-                link={"state": stats.state, "frames_per_s": round(stats.frames_per_s, 1),
-                      "bytes_per_s": round(stats.bytes_per_s), "crc_errors": stats.crc_errors,
-                      "dropped_frames": stats.dropped_frames, "reconnects": stats.reconnects},
+                link=self._link_health(),
                 frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq)
+
+    def _link_health(self) -> dict[str, Any]:
+        assert self._link is not None
+        stats = self._link.stats()
+        return {"state": stats.state, "frames_per_s": round(stats.frames_per_s, 1),
+                "bytes_per_s": round(stats.bytes_per_s), "crc_errors": stats.crc_errors,
+                "dropped_frames": stats.dropped_frames, "reconnects": stats.reconnects}
 
     def check(self, seconds: float = 2.0) -> dict[str, Any]:
         """The pre-recording check over the last ``seconds``: which modules stream, the

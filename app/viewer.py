@@ -157,7 +157,9 @@ class Viewer:
         srv.scene.add_grid("/ground", width=4.0, height=4.0, plane="xy", cell_size=0.25,
                            section_size=1.0)
         srv.scene.add_frame("/earth", axes_length=0.25, axes_radius=0.006)
-        self.body = BodyScene(srv.scene, "/body", self.dims)
+        # a live body appears with the first aligned pose: before it, the segments' frames
+        # would lie at the origin in their unaligned (identity) orientation
+        self.body = BodyScene(srv.scene, "/body", self.dims, visible=not self.live)
         have_ref = bool(self.poses and self.poses.reference_segment_quat)
         self.ghost = BodyScene(srv.scene, "/ghost", self.dims, opacity=GHOST_OPACITY,
                                visible=False) if have_ref else None
@@ -219,6 +221,8 @@ class Viewer:
             self.facing = facing_correction(q["pelvis"])
         with self._lock, self.server.atomic():
             self.body.pose(q, self.facing)
+            if not self.body.visible:
+                self.body.visible = True
             if self._axes_on:
                 self._pose_axes({s: np.asarray(v, float) for s, v in sensors.items()})
 

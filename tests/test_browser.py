@@ -321,3 +321,34 @@ def test_screenshots_of_every_view(browser: Browser, server: Any, shots: Path,
         _shot(page, shots, "view-export")
     finally:
         context.close()
+
+
+def test_a_dropped_link_is_shown_not_hidden(browser: Browser, tmp_path: Path,
+                                            shots: Path) -> None:
+    """The suit's radio goes away mid-capture (the emulator's pty closes): the live view says
+    LINK LOST in red; when the suit comes back the link recovers by itself."""
+    from hardware.emulator import Emulator
+
+    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False)
+    emu.start()
+    context = browser.new_context(viewport={"width": 1366, "height": 768})
+    page = context.new_page()
+    try:
+        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv:
+            page.goto(f"{srv.url}/#/live")
+            page.click("#live-connect")
+            expect(page.locator("#live-link")).to_contain_text("LINK OK", timeout=20_000)
+            emu.stop()
+            expect(page.locator("#live-link")).to_contain_text("LINK LOST", timeout=15_000)
+            colour = page.locator("#live-link").evaluate(
+                "el => getComputedStyle(el).backgroundColor")
+            _shot(page, shots, "live-link-lost")
+            emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False)
+            emu.start()
+            expect(page.locator("#live-link")).to_contain_text("LINK OK", timeout=30_000)
+            page.click("#live-stop")
+    finally:
+        context.close()
+        emu.stop()
+    r, g, b = (int(x) for x in colour[colour.index("(") + 1:colour.index(")")].split(",")[:3])
+    assert r > g and r > b, f"LINK LOST is not shown in red: {colour}"

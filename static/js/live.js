@@ -19,7 +19,8 @@ export function mountLive(root) {
   let sessionId = null;
   let calibrated = null;
   let ws = null;
-  let lastMsg = 0;
+  let lastMsg = 0;  // when the last new frame arrived
+  let lastFrames = -1;
   let lastLink = null;
   let lastTick = -1;
   let buffer = [];
@@ -102,7 +103,9 @@ export function mountLive(root) {
       let m;
       try { m = JSON.parse(ev.data); } catch { return; }
       if (!m.link) return;  // no capture yet: nothing but the tick
-      lastMsg = performance.now();
+      // the server sends its newest state every display tick, new or not: silence is no
+      // new frame, not no message
+      if (m.frames !== lastFrames) { lastFrames = m.frames; lastMsg = performance.now(); }
       lastLink = m.link;
       if (m.session_id) sessionId = m.session_id;
       // a new capture starts a new picture (the first messages may still carry the old one)
