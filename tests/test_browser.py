@@ -275,21 +275,27 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
     page.goto(f"{srv.url}/#/live")
     page.click("#live-connect")
 
-    def frames() -> int:
-        digits = "".join(ch for ch in page.locator("#live-frames").inner_text() if ch.isdigit())
-        return int(digits or 0)
+    def frames_per_s() -> float:  # "frames/s 41.0"
+        return float(page.locator("#live-frames").inner_text().split()[-1])
+
+    def newest_plotted_s() -> float:
+        return float(page.evaluate("() => { const d = document.querySelector('.live-plot')"
+                                   ".data[0].x; return d.length ? d[d.length - 1] : -1; }"))
 
     expect(page.locator("#live-link")).to_contain_text("OK", timeout=20_000)
-    page.wait_for_timeout(1000)
-    first = frames()
-    page.wait_for_timeout(1500)
-    assert frames() > first > 0, "frames are not arriving"
+    deadline = time.monotonic() + 10
+    while frames_per_s() <= 30:  # the rate is measured over a window: let it fill
+        assert time.monotonic() < deadline, f"frames/s {frames_per_s()}: the emulator sends 40"
+        page.wait_for_timeout(250)
     expect(page.frame_locator("#viewer-frame").locator("canvas").first).to_be_visible(
         timeout=30_000)
     expect(page.locator("#live-check")).to_contain_text("M7", timeout=10_000)
     page.wait_for_timeout(12_000)  # the emulated subject's next stand aligns the chain
     _shot(page, shots, "live")
     assert max(_points(page, ".live-plot") or [0]) > 0, "no joint angles after a stand"
+    first = newest_plotted_s()
+    page.wait_for_timeout(1500)
+    assert newest_plotted_s() > first + 0.5, "the rolling plots do not advance"
     page.click("#live-stop")
     expect(page.locator("#live-session-link")).to_be_visible(timeout=30_000)
 
