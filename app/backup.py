@@ -50,6 +50,7 @@ from sqlalchemy import (
     Table,
     Time,
     func,
+    insert,
     inspect,
     or_,
     select,
@@ -58,7 +59,9 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import Connection, Engine
 
+from app.audit import Action, event_row, operator
 from app.db import Database, migrate
+from app.models import AuditEvent
 from app.settings import Settings
 from app.storage import fsync_dir, sha256_file
 
@@ -728,7 +731,38 @@ def export_subject(settings: Settings, code: str, out: Path) -> ExportResult:
                                    "subject_code": code, "created_at": created,
                                    "gaitdash_version": _gaitdash_version(),
                                    "tables": counts, "members": members}))
+        # before the archive appears: no export without its audit events
+        _audit_sessions(settings, "export", rows, kind="subject")
     return ExportResult(out, code, counts, len(refs), total)
+
+
+def _session_ids(rows: Mapping[str, dict[str, Any]]) -> list[str]:
+    d = rows.get("sessions")
+    return [] if d is None else [r[d["columns"].index("id")] for r in d["rows"]]
+
+
+def _subject_id(rows: Mapping[str, dict[str, Any]]) -> str:
+    d = rows["subjects"]
+    return str(d["rows"][0][d["columns"].index("id")])
+
+
+def _audit_events(action: Action, rows: Mapping[str, dict[str, Any]], **detail: Any
+                  ) -> list[dict[str, Any]]:
+    """One event per session of the subject (one without a session if they have none); by
+    the subject's internal id, never their code."""
+    who, subject_id = operator(), _subject_id(rows)
+    sessions: list[str | None] = [*_session_ids(rows)] or [None]
+    return [event_row(who, action, sid, subject_id=subject_id, **detail) for sid in sessions]
+
+
+def _audit_sessions(settings: Settings, action: Action, rows: Mapping[str, dict[str, Any]],
+                    **detail: Any) -> None:
+    db = _existing(settings)
+    try:
+        with db.engine.begin() as conn:
+            conn.execute(insert(AuditEvent), _audit_events(action, rows, **detail))
+    finally:
+        db.dispose()
 
 
 @dataclass
@@ -761,6 +795,8 @@ class ErasurePlan:
             lines.append("nothing was changed: pass --yes to erase")
         else:
             lines.append("backups and exports made before now still hold this subject's data")
+            lines.append("the audit log keeps its events of these sessions (ids only) and "
+                         "records this erasure")
         lines += [f"COULD NOT REMOVE {p}" for p in self.leftovers]
         return "\n".join(lines)
 
@@ -797,7 +833,8 @@ def _pk_condition(table: Table, dump: dict[str, Any]) -> Any:
 
 
 def erase_subject(settings: Settings, code: str) -> ErasurePlan:
-    """Delete subject ``code``, every row that refers to them and their session folders.
+    """Delete subject ``code``, every row that refers to them and their session folders;
+    the audit log keeps its rows (ids only) and gains an ``erase`` event per session.
 
     The rows go in one transaction (children first); the folders after it commits. A folder
     that cannot be removed is listed in the result's ``leftovers`` (the rows are gone then:
@@ -817,6 +854,8 @@ def erase_subject(settings: Settings, code: str) -> ErasurePlan:
                 if n != len(dump["rows"]):
                     raise BackupError(f"{t.name}: {n} rows deleted, {len(dump['rows'])} "
                                       "expected (is a server running?); nothing was erased")
+            # in the same transaction: no erasure without its audit events, which stay
+            conn.execute(insert(AuditEvent), _audit_events("erase", plan.rows))
     finally:
         db.dispose()
     for folder in plan.folders:

@@ -10,6 +10,8 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from datetime import UTC, datetime
+from typing import Any
 
 import numpy as np
 
@@ -111,7 +113,7 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"gaitdash serve: {e}", file=sys.stderr)
         return 2
     print(f"gaitdash dashboard: open http://{settings.host}:{settings.port}/ in a browser  "
-          f"(data: {settings.data_dir}; API docs at /docs; Ctrl-C stops)", flush=True)
+          f"(data: {settings.data_dir}; Ctrl-C stops)", flush=True)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, workers=1,
                 log_level=args.log_level)
     return 0
@@ -119,7 +121,7 @@ def _serve(args: argparse.Namespace) -> int:
 
 def _data(args: argparse.Namespace) -> int:
     """Backup, restore, subject export and erasure (``app.backup``); the server must be
-    stopped."""
+    stopped. Reading the audit log (``app.audit``) may run beside it."""
     from pathlib import Path
 
     from sqlalchemy.exc import SQLAlchemyError
@@ -152,6 +154,8 @@ def _data(args: argparse.Namespace) -> int:
                 else plan_erasure(settings, args.code)
             print(plan.describe())
             return 1 if plan.leftovers else 0
+        elif args.data_command == "audit":
+            return _audit(settings, args)
     except BackupError as e:
         print(f"{prog}: {e}", file=sys.stderr)
         return 1
@@ -159,6 +163,37 @@ def _data(args: argparse.Namespace) -> int:
         print(f"{prog}: database error: {e}", file=sys.stderr)
         return 1
     return 0
+
+
+def _audit(settings: Any, args: argparse.Namespace) -> int:
+    """Print audit events, newest first, one a line; say on stderr when older ones exist."""
+    from app.audit import format_event, read_events
+
+    limit = args.limit or None
+    events = read_events(settings, session_id=args.session, since=args.since,
+                         limit=None if limit is None else limit + 1)
+    for e in events[:limit]:
+        print(format_event(e))
+    if limit is not None and len(events) > limit:
+        print(f"(older events not shown: --limit {limit}; --limit 0 shows all)",
+              file=sys.stderr)
+    return 0
+
+
+def _utc_time(text: str) -> datetime:
+    """``--since``: ISO 8601; without an offset it is UTC (as the audit log's times are)."""
+    try:
+        t = datetime.fromisoformat(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"not an ISO 8601 time: {text!r}") from e
+    return t.astimezone(UTC).replace(tzinfo=None) if t.tzinfo else t
+
+
+def _count(text: str) -> int:
+    n = int(text)
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, not {n}")
+    return n
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -212,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     srv.set_defaults(func=_serve)
 
     data = sub.add_parser("data", help="backup, restore, export or erase one subject "
-                          "(stop the server first)",
+                          "(stop the server first); read the audit log",
                           description="Work on the data directory and database directly: "
                           "stop the server first (nothing locks them).")
     where = argparse.ArgumentParser(add_help=False)
@@ -239,6 +274,14 @@ def build_parser() -> argparse.ArgumentParser:
     er.add_argument("code")
     er.add_argument("--yes", action="store_true",
                     help="really erase (without it: print what would be removed)")
+    au = dsub.add_parser("audit", parents=[where],
+                         help="who viewed, exported, deleted … which session, when "
+                              "(newest first; may run beside the server)")
+    au.add_argument("--session", metavar="ID", default=None, help="only this session's events")
+    au.add_argument("--since", metavar="ISO", type=_utc_time, default=None,
+                    help="only events at or after this time (no offset given: UTC)")
+    au.add_argument("--limit", metavar="N", type=_count, default=100,
+                    help="at most N events (default 100; 0: all)")
     data.set_defaults(func=_data)
     return p
 

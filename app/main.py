@@ -23,6 +23,7 @@ from app.db import Database, migrate
 from app.errors import ApiError, install_error_handlers
 from app.jobs import JobRunner
 from app.models import Session
+from app.security import SecurityHeaders, restrict_data_dir
 from app.settings import Settings
 from app.storage import ArtifactStore
 from fusion import Recording
@@ -64,6 +65,10 @@ def create_app(settings: Settings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+        tightened = restrict_data_dir(settings.data_dir)
+        if tightened:
+            log.warning("data directory: %d entries were readable by others: now owner-only",
+                        tightened)
         migrate(settings.database_url)
         db = Database(settings.database_url)
         store = ArtifactStore(settings.artifact_dir, settings.tmp_dir)
@@ -100,8 +105,10 @@ def create_app(settings: Settings) -> FastAPI:
                 from app.demo import add_demo_session
 
                 add_demo_session(st)
+        from app.viser_page import viser_page
         from fusion import warm_up
 
+        viser_page()  # the 3D page's CSP hashes: a client this server cannot pin fails here
         warm_up()
         try:
             yield
@@ -115,10 +122,12 @@ def create_app(settings: Settings) -> FastAPI:
             st.import_pool.shutdown(wait=False, cancel_futures=True)
             db.dispose()
 
-    app = FastAPI(title="gaitdash", version="0.1.0", lifespan=lifespan,
+    docs = {} if settings.dev_docs else {"docs_url": None, "redoc_url": None}
+    app = FastAPI(title="gaitdash", version="0.1.0", lifespan=lifespan, **docs,  # type: ignore[arg-type]
                   description="Gait sessions from the seven-module MARG suit: upload, analyse "
                               "with the double-stage fusion, read series and agreement.")
     install_error_handlers(app)
+    app.add_middleware(SecurityHeaders)
     from app.routers import health, live, modules, sessions, subjects, viewer
 
     app.include_router(health.router)

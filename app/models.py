@@ -1,4 +1,5 @@
-"""The data model: subjects, the suit's modules, sessions, their artifacts, jobs, analyses.
+"""The data model: subjects, the suit's modules, sessions, their artifacts, jobs, analyses,
+and the audit log of who did what to which session.
 
 One SQLAlchemy ORM schema for SQLite and PostgreSQL; migrations in ``app/migrations``.
 Sessions move ``recording → finalising → analysing → ready | interrupted | failed``; the id
@@ -11,11 +12,11 @@ import uuid
 from datetime import UTC, datetime
 from typing import Any, ClassVar
 
-from sqlalchemy import JSON, Float, ForeignKey, Integer, String, Text
+from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-__all__ = ["SESSION_STATES", "Analysis", "Artifact", "Base", "Job", "Module", "Session",
-           "Subject", "new_id", "utcnow"]
+__all__ = ["SESSION_STATES", "Analysis", "Artifact", "AuditEvent", "Base", "Job", "Module",
+           "Session", "Subject", "new_id", "utcnow"]
 
 SESSION_STATES = ("recording", "finalising", "analysing", "ready", "interrupted", "failed")
 JOB_STATES = ("queued", "running", "done", "failed")
@@ -130,3 +131,23 @@ class Analysis(Base):
     notes: Mapped[list[Any]] = mapped_column(JSON, default=list)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     session: Mapped[Session] = relationship(back_populates="analysis")
+
+
+class AuditEvent(Base):
+    """One thing a principal did to a session (or to the suit), written by ``app.audit``.
+
+    ``session_id`` is deliberately no foreign key: the record of a deletion or erasure must
+    outlive the session it names. Rows hold ids, never patient data (``detail`` is small and
+    free of names and notes), so erasing a subject keeps them. ``at`` is naive UTC like every
+    time of this schema.
+    """
+
+    __tablename__ = "audit_events"
+    __table_args__ = (Index("ix_audit_events_session_id_at", "session_id", "at"),)
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
+    principal_id: Mapped[str] = mapped_column(String(64))
+    action: Mapped[str] = mapped_column(String(16))
+    session_id: Mapped[str | None] = mapped_column(String(32))
+    detail: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    remote_addr: Mapped[str | None] = mapped_column(String(64))

@@ -49,6 +49,8 @@ class Settings:
         public_origin: the origin browsers see (``https://gait.example.org``) when the server
             sits behind a TLS proxy; WebSockets from any other Origin are refused. Empty: the
             request's own ``Host`` is the only origin accepted.
+        dev_docs: serve FastAPI's Swagger UI at ``/docs`` (development only: it loads its
+            script from a CDN and runs an inline one). ``/openapi.json`` is always served.
     """
 
     data_dir: Path
@@ -62,6 +64,7 @@ class Settings:
     analysis_workers: int = 1
     allow_remote: bool = False
     public_origin: str = ""
+    dev_docs: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -104,6 +107,7 @@ class Settings:
             "seed_demo": env.get("GAITDASH_SEED_DEMO", "1") not in ("0", "false", "no"),
             "allow_remote": env.get("GAITDASH_ALLOW_REMOTE", "0") in ("1", "true", "yes"),
             "public_origin": env.get("GAITDASH_PUBLIC_ORIGIN", "").rstrip("/"),
+            "dev_docs": env.get("GAITDASH_DEV_DOCS", "0") in ("1", "true", "yes"),
         }
         kw.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kw)

@@ -73,15 +73,34 @@ def browser() -> Iterator[Browser]:
         b.close()
 
 
+#: every frame (the page and viser's iframe) records what its Content-Security-Policy blocked
+CSP_WATCH = """window.__csp = [];
+document.addEventListener('securitypolicyviolation',
+    (e) => window.__csp.push(`${e.violatedDirective} ${e.blockedURI}`));"""
+
+
+def _known_viser_eval(error: Any) -> bool:
+    """The one refusal the viser page's policy makes on purpose: its client eagerly builds an
+    emscripten/embind module (the Gaussian-splat sorter, unused here) whose glue compiles
+    invokers with ``Function(...)``. The policy allows no eval; the error is raised from that
+    wasm start-up and nothing the 3D view draws depends on it (the scrubber test proves it)."""
+    stack = getattr(error, "stack", "") or ""
+    return "'unsafe-eval' is not an allowed source" in str(error) and "wasm://" in stack
+
+
 @pytest.fixture
 def page(browser: Browser) -> Iterator[Page]:
     context = browser.new_context(viewport={"width": 1366, "height": 768})
+    context.add_init_script(CSP_WATCH)
     pg = context.new_page()
     errors: list[str] = []
-    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.on("pageerror", lambda e: None if _known_viser_eval(e) else errors.append(str(e)))
     yield pg
+    blocked = [v for frame in pg.frames for v in frame.evaluate("window.__csp || []")
+               if not ("/viser/" in frame.url and v.startswith("script-src eval"))]
     context.close()
     assert not errors, f"JavaScript errors on the page: {errors}"
+    assert not blocked, f"the Content-Security-Policy blocked: {blocked}"
 
 
 def _capture(seed: int) -> bytes:

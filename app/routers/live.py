@@ -6,10 +6,11 @@ import asyncio
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Query, Response, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
+from app import audit
 from app.auth import CurrentPrincipal, current_principal, origin_allowed
 from app.errors import ApiError
 from app.main import AppState, state_of
@@ -32,7 +33,8 @@ def _manager(st: AppState) -> Any:
 
 
 @router.post("/start", status_code=201)
-def start_live(body: StartIn, st: State, who: CurrentPrincipal) -> dict[str, Any]:
+def start_live(body: StartIn, request: Request, st: State, who: CurrentPrincipal
+               ) -> dict[str, Any]:
     port = body.port or st.settings.serial_port
     if not port:
         raise ApiError(400, "no_port", "no serial port: give one, or start the server with "
@@ -53,15 +55,17 @@ def start_live(body: StartIn, st: State, who: CurrentPrincipal) -> dict[str, Any
         raise ApiError(409, "live_busy", str(e)) from e
     except (OSError, ValueError) as e:
         raise ApiError(400, "bad_port", f"cannot start on {port}: {e}") from e
+    audit.record(st, who, "live_start", sid, request, port=port)
     return {"session_id": sid, "port": port}
 
 
 @router.post("/stop")
-def stop_live(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+def stop_live(request: Request, st: State, who: CurrentPrincipal) -> dict[str, Any]:
     try:
         sid = _manager(st).stop()
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
+    audit.record(st, who, "live_stop", sid, request)
     return {"session_id": sid}
 
 
@@ -70,7 +74,8 @@ class MarkerIn(BaseModel):
 
 
 @router.post("/marker", status_code=201)
-def live_marker(body: MarkerIn, st: State, who: CurrentPrincipal) -> dict[str, Any]:
+def live_marker(body: MarkerIn, request: Request, st: State, who: CurrentPrincipal
+                ) -> dict[str, Any]:
     """Mark the current moment of the running capture (stored with the session)."""
     snap = _manager(st).snapshot
     if not _manager(st).active or snap.session_id is None:
@@ -83,6 +88,7 @@ def live_marker(body: MarkerIn, st: State, who: CurrentPrincipal) -> dict[str, A
         if sess is None:
             raise ApiError(404, "not_found", f"no session {snap.session_id}")
         sess.events = [*(sess.events or []), event]
+    audit.record(st, who, "marker", snap.session_id, request, t_s=event["t_s"], live=True)
     return event
 
 
@@ -117,7 +123,7 @@ def calibration_progress(st: State, who: CurrentPrincipal) -> dict[str, Any]:
 
 
 @router.post("/calibration/finish")
-def finish_calibration(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+def finish_calibration(request: Request, st: State, who: CurrentPrincipal) -> dict[str, Any]:
     """Fit and store the module's calibration record (hard/soft iron, dip, gyro offset)."""
     from app.routers.modules import store_calibration
 
@@ -129,6 +135,8 @@ def finish_calibration(st: State, who: CurrentPrincipal) -> dict[str, Any]:
         raise ApiError(422, "calibration_failed", f"the figure-eight could not be fitted: {e}"
                        " — turn the module through more directions and try again") from e
     stored = store_calibration(st, record)
+    audit.record(st, who, "calibrate", None, request, module=record.module,
+                 source="figure-eight")
     return {"module": record.module, "residual": record.residual,
             "coverage": record.coverage, "calibrated_at": stored.calibrated_at}
 

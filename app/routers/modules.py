@@ -10,10 +10,11 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel
 from sqlalchemy import select
 
+from app import audit
 from app.auth import CurrentPrincipal
 from app.errors import ApiError
 from app.main import AppState, state_of
@@ -44,7 +45,7 @@ def list_modules(st: State, who: CurrentPrincipal) -> list[ModuleOut]:
 
 
 @router.put("/{module_code}/calibration")
-def put_calibration(module_code: str, record: dict[str, Any], st: State,
+def put_calibration(module_code: str, record: dict[str, Any], request: Request, st: State,
                     who: CurrentPrincipal) -> ModuleOut:
     """Store a module's calibration record (``fusion.CalibrationRecord.to_dict()`` form)."""
     if module_code not in MODULE_CODES:
@@ -56,7 +57,9 @@ def put_calibration(module_code: str, record: dict[str, Any], st: State,
     if parsed.module != module_code:
         raise ApiError(422, "bad_calibration", f"the record is for {parsed.module}, "
                        f"not {module_code}")
-    return store_calibration(st, parsed)
+    stored = store_calibration(st, parsed)
+    audit.record(st, who, "calibrate", None, request, module=module_code, source="upload")
+    return stored
 
 
 def store_calibration(st: AppState, record: CalibrationRecord) -> ModuleOut:

@@ -17,6 +17,7 @@ from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from app.analysis_store import StoredAnalysis, load_npz
+from app.audit import VIEW_COALESCE_S, record
 from app.auth import CurrentPrincipal
 from app.errors import ApiError, ErrorBody
 from app.importers import ImportFormatError
@@ -131,6 +132,9 @@ async def upload_session(request: Request, st: State, who: CurrentPrincipal) -> 
         raise ApiError(422, "bad_file", str(e), import_error_detail(e)) from e
     finally:
         form.discard()
+    # after the fact (the id exists only now); no file names: they may name the patient
+    await asyncio.to_thread(record, st, who, "upload", session_id, request,
+                            format=result.format, files=len(form.files))
     with st.db.session() as s:
         sess = s.get(Session, session_id)
         assert sess is not None
@@ -229,13 +233,17 @@ async def attach_full_rate(session_id: str, request: Request, st: State,
         raise ApiError(422, "bad_file", str(e), import_error_detail(e)) from e
     finally:
         form.discard()
+    await asyncio.to_thread(record, st, who, "upload", session_id, request, kind="fullrate")
     st.jobs.submit(session_id)
     with st.db.session() as s:
         return _out(_session(s, session_id))
 
 
 @router.get("/{session_id}", responses=ERRORS)
-def get_session(session_id: str, st: State, who: CurrentPrincipal) -> SessionOut:
+def get_session(session_id: str, request: Request, st: State, who: CurrentPrincipal
+                ) -> SessionOut:
+    """The session's detail: opening it is a ``view`` in the audit log (repeats within a
+    minute, as the page's progress polling makes them, are one view)."""
     with st.db.session() as s:
         sess = _session(s, session_id)
         out = _out(sess, detail=True)
@@ -248,12 +256,13 @@ def get_session(session_id: str, st: State, who: CurrentPrincipal) -> SessionOut
                         "t1": float(t[-1]) if t.size else 0.0,
                         "still_periods": stored.still_periods_s.round(3).tolist(),
                         "events": events}
+    record(st, who, "view", session_id, request, coalesce_s=VIEW_COALESCE_S)
     return out
 
 
 @router.post("/{session_id}/markers", status_code=201, responses=ERRORS)
-def add_marker(session_id: str, body: MarkerIn, st: State, who: CurrentPrincipal
-               ) -> dict[str, Any]:
+def add_marker(session_id: str, body: MarkerIn, request: Request, st: State,
+               who: CurrentPrincipal) -> dict[str, Any]:
     """An event marker at a time of the recording (heel strike seen on video, a stumble)."""
     with st.db.session() as s:
         sess = _session(s, session_id)
@@ -261,11 +270,16 @@ def add_marker(session_id: str, body: MarkerIn, st: State, who: CurrentPrincipal
                                                 "label": body.label, "by": who.id}],
                         key=lambda e: e["t_s"])
         sess.events = events  # a new list: JSON columns track assignment, not mutation
+    record(st, who, "marker", session_id, request, t_s=round(body.t_s, 4))  # label: free text
     return {"events": events}
 
 
 @router.delete("/{session_id}", status_code=204, responses=ERRORS)
-def delete_session(session_id: str, st: State, who: CurrentPrincipal) -> Response:
+def delete_session(session_id: str, request: Request, st: State, who: CurrentPrincipal
+                   ) -> Response:
+    with st.db.session() as s:
+        _session(s, session_id)  # a 404 is no deletion
+    record(st, who, "delete", session_id, request)  # before: no deletion without its event
     with st.db.session() as s:
         s.delete(_session(s, session_id))
     st.store.delete_session(session_id)
@@ -359,14 +373,18 @@ def get_agreement(session_id: str, st: State, who: CurrentPrincipal,
 
 
 @router.get("/{session_id}/export/session", responses=ERRORS)
-def export_session_file(session_id: str, st: State, who: CurrentPrincipal) -> Response:
+def export_session_file(session_id: str, request: Request, st: State, who: CurrentPrincipal
+                        ) -> Response:
     data = _artifact_bytes(st, session_id, "recording")
+    name = f"{session_id}.gaitdash.zip"
+    record(st, who, "export", session_id, request, kind="session", file=name)
     return Response(data, media_type="application/zip", headers={
-        "Content-Disposition": f'attachment; filename="{session_id}.gaitdash.zip"'})
+        "Content-Disposition": f'attachment; filename="{name}"'})
 
 
 @router.get("/{session_id}/export/raw", responses=ERRORS)
-def export_raw(session_id: str, st: State, who: CurrentPrincipal) -> FileResponse:
+def export_raw(session_id: str, request: Request, st: State, who: CurrentPrincipal
+               ) -> FileResponse:
     with st.db.session() as s:
         sess = _session(s, session_id)
         art = next((a for a in sess.artifacts if a.kind == "upload"), None)
@@ -374,20 +392,25 @@ def export_raw(session_id: str, st: State, who: CurrentPrincipal) -> FileRespons
             raise ApiError(404, "no_raw", "this session has no raw upload")
         path = st.store.path(art.relpath)
         name = sess.source_filename or path.name
+    record(st, who, "export", session_id, request, kind="raw")  # the name is the upload's
     return FileResponse(path, filename=name)
 
 
 @router.get("/{session_id}/export/angles.csv", responses=ERRORS)
-def export_angles(session_id: str, st: State, who: CurrentPrincipal) -> PlainTextResponse:
+def export_angles(session_id: str, request: Request, st: State, who: CurrentPrincipal
+                  ) -> PlainTextResponse:
     from app.exports import stored_angles_csv
 
-    return PlainTextResponse(stored_angles_csv(_analysis(st, session_id), session_id=session_id),
-                             media_type="text/csv")
+    text = stored_angles_csv(_analysis(st, session_id), session_id=session_id)
+    record(st, who, "export", session_id, request, kind="angles.csv")
+    return PlainTextResponse(text, media_type="text/csv")
 
 
 @router.get("/{session_id}/export/opensense.sto", responses=ERRORS)
-def export_sto(session_id: str, st: State, who: CurrentPrincipal) -> PlainTextResponse:
+def export_sto(session_id: str, request: Request, st: State, who: CurrentPrincipal
+               ) -> PlainTextResponse:
     from app.exports import stored_opensense_sto
 
-    return PlainTextResponse(stored_opensense_sto(_analysis(st, session_id)),
-                             media_type="text/plain")
+    text = stored_opensense_sto(_analysis(st, session_id))
+    record(st, who, "export", session_id, request, kind="opensense.sto")
+    return PlainTextResponse(text, media_type="text/plain")

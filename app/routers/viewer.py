@@ -16,20 +16,20 @@ import contextlib
 import json
 import logging
 import time
-from functools import lru_cache
-from pathlib import Path
 from typing import Annotated, Any
 
 import msgspec
-from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from websockets.asyncio.client import connect as ws_connect
 
+from app.audit import record
 from app.auth import CurrentPrincipal, Principal, current_principal, origin_allowed
 from app.errors import ApiError
 from app.main import AppState, state_of
 from app.models import Session
 from app.viewer import RecordedPoses, Viewer, build_playback_html
+from app.viser_page import viser_page
 
 router = APIRouter(tags=["viewer"])
 State = Annotated[AppState, Depends(state_of)]
@@ -45,13 +45,6 @@ EXPORT_FPS = 25.0
 
 #: upstream closing handshakes in flight (kept referenced until done)
 _closing: set[asyncio.Future[None]] = set()
-
-
-@lru_cache(maxsize=1)
-def _viser_client_page() -> str:
-    import viser
-
-    return (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text()
 
 
 def _viewer_out(v: Viewer) -> dict[str, Any]:
@@ -79,10 +72,11 @@ def _recorded(st: AppState, session_id: str) -> tuple[RecordedPoses, float | Non
 
 
 @router.post("/api/sessions/{session_id}/viewer", status_code=201)
-async def open_session_viewer(session_id: str, st: State, who: CurrentPrincipal
-                              ) -> dict[str, Any]:
+async def open_session_viewer(session_id: str, request: Request, st: State,
+                              who: CurrentPrincipal) -> dict[str, Any]:
     """A 3D viewer of one recorded session, for the asking principal only."""
     poses, height = await asyncio.to_thread(_recorded, st, session_id)
+    await asyncio.to_thread(record, st, who, "view_3d", session_id, request)
     viewer = await asyncio.to_thread(
         st.viewers.open, lambda: Viewer(who.id, session_id, height_m=height, poses=poses),
         who.id)
@@ -90,7 +84,8 @@ async def open_session_viewer(session_id: str, st: State, who: CurrentPrincipal
 
 
 @router.post("/api/live/viewer", status_code=201)
-async def open_live_viewer(st: State, who: CurrentPrincipal) -> dict[str, Any]:
+async def open_live_viewer(request: Request, st: State, who: CurrentPrincipal
+                           ) -> dict[str, Any]:
     """A 3D viewer that follows the running live capture."""
     sid = st.live.session_id if st.live is not None and st.live.active else None
     if sid is None:
@@ -98,6 +93,7 @@ async def open_live_viewer(st: State, who: CurrentPrincipal) -> dict[str, Any]:
     with st.db.session() as s:
         sess = s.get(Session, sid)
         height = sess.subject.height_m if sess is not None and sess.subject else None
+    await asyncio.to_thread(record, st, who, "view_3d", sid, request, live=True)
     viewer = await asyncio.to_thread(
         st.viewers.open, lambda: Viewer(who.id, sid, height_m=height, live=True), who.id)
     return _viewer_out(viewer)
@@ -126,13 +122,14 @@ def viser_page_redirect(viewer_id: str, st: State, who: CurrentPrincipal) -> Res
 
 
 @router.get("/viser/{viewer_id}/", include_in_schema=False)
-def viser_page(viewer_id: str, st: State, who: CurrentPrincipal) -> Response:
+def serve_viser_page(viewer_id: str, st: State, who: CurrentPrincipal) -> Response:
     """viser's client page, from the installed package; it connects back to
     ``/viser/<id>`` (its own URL without the slash)."""
     _own_viewer(st, who, viewer_id)
-    return HTMLResponse(_viser_client_page(), headers={
+    page = viser_page()
+    return HTMLResponse(page.html, headers={
         "X-Frame-Options": "SAMEORIGIN", "Cache-Control": "no-store",
-        "Content-Security-Policy": "frame-ancestors 'self'"})
+        "X-Content-Type-Options": "nosniff", "Content-Security-Policy": page.csp})
 
 
 async def _refuse(ws: WebSocket, reason: str) -> None:
@@ -262,7 +259,7 @@ async def viewer_control(ws: WebSocket, viewer_id: str) -> None:
 
 
 @router.get("/api/sessions/{session_id}/export/playback.html")
-async def export_playback(session_id: str, st: State, who: CurrentPrincipal,
+async def export_playback(session_id: str, request: Request, st: State, who: CurrentPrincipal,
                           t0: Annotated[float | None, Query()] = None,
                           t1: Annotated[float | None, Query()] = None) -> Response:
     """The session's 3D playback as one HTML file that plays offline (viser's scene
@@ -281,5 +278,8 @@ async def export_playback(session_id: str, st: State, who: CurrentPrincipal,
     fps = min(EXPORT_FPS, EXPORT_MAX_FRAMES / max(span, 1e-9))
     html = await asyncio.to_thread(build_playback_html, window, height, fps=fps,
                                    title=f"gaitdash — session {session_id}")
+    await asyncio.to_thread(record, st, who, "export", session_id, request,
+                            kind="playback.html", file=f"{session_id}-playback.html",
+                            t0=round(lo, 3), t1=round(hi, 3))
     return HTMLResponse(html, headers={
         "Content-Disposition": f'attachment; filename="{session_id}-playback.html"'})

@@ -1,0 +1,107 @@
+"""Defaults that hold whatever a route forgets: security headers on every response, no CDN
+Swagger page outside development, owner-only files in the data directory, and upload file
+names that never become paths.
+
+Tried: a JSON response, a 404, the app's page and viser's page (their own policies kept), an
+export download; /docs and /redoc; a fresh data directory after an upload, and one an older
+version left world-readable; upload names with ``../``, backslashes and an absolute path.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import stat
+from functools import cache
+from pathlib import Path
+
+import pytest
+from _server import ServerProcess, wait_ready
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> ServerProcess:  # type: ignore[misc]
+    data = tmp_path_factory.mktemp("hardening") / "data"
+    data.mkdir()
+    loose = data / "left-by-an-old-version.txt"
+    loose.write_text("patient notes")
+    loose.chmod(0o644)
+    srv = ServerProcess(data, demo=True).start()
+    yield srv
+    srv.stop()
+
+
+def test_every_response_carries_the_security_headers(server: ServerProcess) -> None:
+    with server.client() as c:
+        sid = c.get("/api/sessions").json()[0]["id"]
+        wait_ready(c, sid)
+        for path in ("/api/sessions", "/api/health", "/api/sessions/nope",
+                     f"/api/sessions/{sid}/export/angles.csv"):
+            r = c.get(path)
+            h = r.headers
+            assert h["x-content-type-options"] == "nosniff", path
+            assert h["referrer-policy"] == "no-referrer", path
+            assert h["content-security-policy"] == "default-src 'none'; frame-ancestors 'none'"
+            assert h["x-frame-options"] == "DENY", path
+        page = c.get("/")
+        assert "script-src 'self'" in page.headers["content-security-policy"]
+        assert "'unsafe-inline'" not in page.headers["content-security-policy"].split(
+            "script-src", 1)[1].split(";", 1)[0]
+        assert page.headers["x-frame-options"] == "SAMEORIGIN"
+        viewer = c.post(f"/api/sessions/{sid}/viewer").json()
+        viser = c.get(viewer["url"])
+        assert "'sha256-" in viser.headers["content-security-policy"]
+        assert "frame-ancestors 'self'" in viser.headers["content-security-policy"]
+        assert viser.headers["x-content-type-options"] == "nosniff"
+
+
+def test_swagger_ui_is_off_outside_development(server: ServerProcess) -> None:
+    with server.client() as c:
+        assert c.get("/docs").status_code == 404
+        assert c.get("/redoc").status_code == 404
+        assert c.get("/openapi.json").json()["info"]["title"] == "gaitdash"
+
+
+def test_the_data_directory_is_owner_only(server: ServerProcess) -> None:
+    with server.client() as c:
+        r = c.post("/api/sessions", files=[("file", ("walk.csv", io.BytesIO(_csv())))])
+        assert r.status_code == 202, r.text
+        wait_ready(c, r.json()["id"])
+    loose = []
+    for dirpath, _, files in os.walk(server.data_dir):
+        for p in [Path(dirpath), *(Path(dirpath) / f for f in files)]:
+            if p.is_symlink():
+                continue
+            mode = stat.S_IMODE(p.lstat().st_mode)
+            if mode & 0o077:
+                loose.append(f"{p} {oct(mode)}")
+    assert not loose, loose
+    assert stat.S_IMODE((server.data_dir / "left-by-an-old-version.txt").stat().st_mode) \
+        == 0o600
+
+
+@pytest.mark.parametrize("name", ["../../../../tmp/gaitdash-escape.csv",
+                                  "..\\..\\gaitdash-escape.csv", "/tmp/gaitdash-abs.csv",
+                                  "....//....//gaitdash-escape.csv"])
+def test_upload_names_never_become_paths(server: ServerProcess, name: str) -> None:
+    before = {p for p in Path("/tmp").iterdir() if p.name.startswith("gaitdash-")}
+    with server.client() as c:
+        r = c.post("/api/sessions", files=[("file", (name, io.BytesIO(_csv())))])
+        assert r.status_code == 202, r.text
+        stored_name = r.json()["source_filename"]
+        assert "/" not in stored_name and stored_name  # the last part only, as metadata
+        wait_ready(c, r.json()["id"])
+    after = {p for p in Path("/tmp").iterdir() if p.name.startswith("gaitdash-")}
+    assert after == before, after - before
+    for dirpath, _, files in os.walk(server.data_dir):
+        for f in files:
+            full = (Path(dirpath) / f).resolve()
+            assert full.is_relative_to(server.data_dir.resolve()), full
+
+
+@cache
+def _csv() -> bytes:
+    from app.importers.csv_format import recording_to_csv
+    from fusion import synthetic
+
+    return recording_to_csv(synthetic.walk(seed=4, profile="clean").recording).encode()
