@@ -36,6 +36,21 @@ def _body(code: str, message: str, detail: dict[str, Any] | None = None) -> dict
     return {"error": {"code": code, "message": message, "detail": detail}}
 
 
+def _plain_error(err: Any) -> dict[str, Any]:
+    """A validation error as JSON: the offending input may be raw bytes (a body that is not
+    JSON) and the context may hold exception objects — neither serialises, and a 500 in place
+    of the 422 would hide what was wrong."""
+    out = dict(err)
+    value = out.get("input")
+    if isinstance(value, bytes | bytearray):
+        out["input"] = f"<{len(value)} bytes>"
+    if "ctx" in out:
+        out["ctx"] = {k: v if isinstance(v, str | int | float | bool | None) else str(v)
+                      for k, v in dict(out["ctx"]).items()}
+    out.pop("url", None)
+    return out
+
+
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api(_: Request, e: ApiError) -> JSONResponse:
@@ -46,6 +61,13 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(_body("http_error", str(e.detail)), status_code=e.status_code)
 
     @app.exception_handler(RequestValidationError)
-    async def _validation(_: Request, e: RequestValidationError) -> JSONResponse:
-        return JSONResponse(_body("invalid_request", "the request does not match the schema",
-                                  {"errors": e.errors()}), status_code=422)
+    async def _validation(request: Request, e: RequestValidationError) -> JSONResponse:
+        errors = [_plain_error(err) for err in e.errors()]
+        message = "the request does not match the schema"
+        ctype = request.headers.get("content-type", "")
+        if any(err.get("loc", ())[:1] == ("body",) for err in errors) and \
+                not ctype.startswith(("application/json", "multipart/form-data")):
+            message = f"the request body must be JSON (Content-Type: application/json), " \
+                      f"not {ctype or 'no Content-Type'}"
+        return JSONResponse(_body("invalid_request", message, {"errors": errors}),
+                            status_code=422)

@@ -14,7 +14,7 @@ from sqlalchemy import select
 
 from app.importers import ImportFormatError
 from app.importers.session_format import export_session
-from app.models import Artifact, Session, Subject
+from app.models import Artifact, Session, Subject, check_subject_code
 from fusion import Recording
 
 __all__ = ["import_error_detail", "run_import", "store_recording", "store_session"]
@@ -23,6 +23,7 @@ __all__ = ["import_error_detail", "run_import", "store_recording", "store_sessio
 def _subject_id(db_session: Any, code: str | None) -> str | None:
     if not code:
         return None
+    check_subject_code(code)
     subj = db_session.scalar(select(Subject).where(Subject.code == code))
     if subj is None:
         subj = Subject(code=code)

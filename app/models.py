@@ -8,6 +8,7 @@ exists from the start so a live session can be referred to before it stops.
 
 from __future__ import annotations
 
+import re
 import uuid
 from datetime import UTC, datetime
 from typing import Any, ClassVar
@@ -20,6 +21,18 @@ __all__ = ["SESSION_STATES", "Analysis", "Artifact", "AuditEvent", "Base", "Job"
 
 SESSION_STATES = ("recording", "finalising", "analysing", "ready", "interrupted", "failed")
 JOB_STATES = ("queued", "running", "done", "failed")
+
+
+#: a subject's pseudonymous code (never a name): every door that creates a subject checks it
+SUBJECT_CODE_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
+
+
+def check_subject_code(code: str) -> str:
+    """``code`` if it is a valid subject code, else ``ValueError`` saying what is allowed."""
+    if not re.fullmatch(SUBJECT_CODE_PATTERN, code):
+        raise ValueError(f"subject code {code[:80]!r} is not allowed: 1–64 letters, digits, "
+                         "'.', '_' or '-' (a pseudonymous code, never a name)")
+    return code
 
 
 def new_id() -> str:

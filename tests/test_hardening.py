@@ -105,3 +105,29 @@ def _csv() -> bytes:
     from fusion import synthetic
 
     return recording_to_csv(synthetic.walk(seed=4, profile="clean").recording).encode()
+
+
+def test_a_json_body_sent_as_text_is_a_422_that_says_so(server: ServerProcess) -> None:
+    with server.client() as c:
+        r = c.post("/api/subjects", content=b'{"code": "X-1"}',
+                   headers={"content-type": "text/plain"})
+    assert r.status_code == 422, r.text
+    assert "must be JSON" in r.json()["error"]["message"]
+    assert r.json()["error"]["detail"]["errors"][0]["input"] == "<15 bytes>"
+
+
+@pytest.mark.parametrize("code", ["Jane Doe", "P-01/../x", "", "x" * 65, "\u00e9lise"])
+def test_every_door_that_creates_a_subject_checks_its_code(server: ServerProcess,
+                                                           code: str) -> None:
+    """Found by the fuzzer: an upload or a live start could store a subject whose code the
+    subjects API then refused to list — a 500 on every later list."""
+    with server.client() as c:
+        up = c.post("/api/sessions", files=[("file", ("walk.csv", io.BytesIO(_csv())))],
+                    data={"subject_code": code})
+        live = c.post("/api/live/start", json={"subject_code": code})
+        subjects = c.get("/api/subjects")
+    if code:  # an empty code means "no subject" on an upload
+        assert up.status_code == 422 and up.json()["error"]["code"] == "bad_subject_code", up.text
+        assert "pseudonymous" in up.json()["error"]["message"]
+        assert live.status_code == 422, live.text
+    assert subjects.status_code == 200 and all(s["code"] != code for s in subjects.json())

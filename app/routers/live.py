@@ -14,7 +14,7 @@ from app import audit
 from app.auth import CurrentPrincipal, current_principal, origin_allowed
 from app.errors import ApiError
 from app.main import AppState, state_of
-from app.models import Session, Subject
+from app.models import SUBJECT_CODE_PATTERN, Session, Subject
 
 router = APIRouter(prefix="/api/live", tags=["live"])
 State = Annotated[AppState, Depends(state_of)]
@@ -23,7 +23,7 @@ State = Annotated[AppState, Depends(state_of)]
 class StartIn(BaseModel):
     port: str | None = None
     xbee_mode: str | None = None
-    subject_code: str | None = None
+    subject_code: str | None = Field(default=None, pattern=SUBJECT_CODE_PATTERN)
 
 
 def _manager(st: AppState) -> Any:

@@ -23,7 +23,7 @@ from app.errors import ApiError, ErrorBody
 from app.importers import ImportFormatError
 from app.ingest import import_error_detail, run_import, store_recording, store_session
 from app.main import AppState, state_of
-from app.models import Artifact, Job, Session, Subject
+from app.models import Artifact, Job, Session, Subject, check_subject_code
 from app.upload import read_multipart
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -114,6 +114,12 @@ async def upload_session(request: Request, st: State, who: CurrentPrincipal) -> 
     try:
         if not form.files:
             raise ApiError(400, "no_file", "the upload has no file part")
+        subject_code = form.fields.get("subject_code") or None
+        if subject_code is not None:
+            try:
+                check_subject_code(subject_code)
+            except ValueError as e:
+                raise ApiError(422, "bad_subject_code", str(e)) from e
         fmt = form.fields.get("format", "auto")
         options = {"xbee_mode": form.fields.get("xbee_mode")} if form.fields.get("xbee_mode") \
             else {}
@@ -126,7 +132,7 @@ async def upload_session(request: Request, st: State, who: CurrentPrincipal) -> 
         session_id = await asyncio.to_thread(
             store_session, st, result.recording, owner=who.id, source_format=result.format,
             source_filename=", ".join(f.filename for f in form.files),
-            subject_code=form.fields.get("subject_code") or None,
+            subject_code=subject_code,
             notes=form.fields.get("notes", ""), report=result.report, raw_upload=raw)
     except ImportFormatError as e:
         raise ApiError(422, "bad_file", str(e), import_error_detail(e)) from e

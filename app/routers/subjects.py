@@ -12,14 +12,14 @@ from sqlalchemy import select
 from app.auth import CurrentPrincipal
 from app.errors import ApiError
 from app.main import AppState, state_of
-from app.models import Subject
+from app.models import SUBJECT_CODE_PATTERN, Subject
 
 router = APIRouter(prefix="/api/subjects", tags=["subjects"])
 State = Annotated[AppState, Depends(state_of)]
 
 
 class SubjectIn(BaseModel):
-    code: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$",
+    code: str = Field(min_length=1, max_length=64, pattern=SUBJECT_CODE_PATTERN,
                       description="pseudonymous code: never a name")
     height_m: float | None = Field(default=None, gt=0.5, lt=2.6)
     leg_length_m: float | None = Field(default=None, gt=0.2, lt=1.5)
@@ -27,8 +27,16 @@ class SubjectIn(BaseModel):
     notes: str = ""
 
 
-class SubjectOut(SubjectIn):
+class SubjectOut(BaseModel):
+    """What is stored, as stored: an output model must never refuse a row (a 500 on every
+    list) because an input rule changed or another door let it in."""
+
     id: str
+    code: str
+    height_m: float | None
+    leg_length_m: float | None
+    affected_side: str | None
+    notes: str
     created_at: datetime
 
 
