@@ -81,15 +81,17 @@ def test_the_live_check_names_a_swap_once_the_subject_walks(tmp_path: Path) -> N
                 srv.client() as c:
             assert c.post("/api/live/start", json={}).status_code == 201
             deadline = time.monotonic() + 30
-            seen_walking = False
+            check: dict = {}
             while time.monotonic() < deadline:
                 time.sleep(0.5)
-                swaps = c.get("/api/live/check").json().get("swaps")
+                check = c.get("/api/live/check").json()
+                swaps = check.get("swaps")
                 if swaps and swaps["walking"] and swaps["suspects"]:
-                    seen_walking = True
                     break
-            assert seen_walking, swaps
-            check = c.get("/api/live/check").json()
+            else:
+                raise AssertionError(f"no swap suspected while walking: {check}")
+            # the same check lists it among its problems and is not ready (the next check may
+            # already see the emulated subject standing, and then it does not judge)
             assert any("swapped" in p for p in check["problems"]) and not check["ready"]
             c.post("/api/live/stop")
     finally:
