@@ -283,7 +283,90 @@ def build_parser() -> argparse.ArgumentParser:
     au.add_argument("--limit", metavar="N", type=_count, default=100,
                     help="at most N events (default 100; 0: all)")
     data.set_defaults(func=_data)
+
+    user = sub.add_parser("user", help="accounts: add, list, disable, enable, passwd",
+                          description="Accounts of the clinicians and administrators. A "
+                          "password is read from standard input (--password-stdin) or "
+                          "generated and printed once; only its argon2id hash is stored.")
+    usub = user.add_subparsers(dest="user_command", required=True)
+    ua = usub.add_parser("add", parents=[where], help="create an account")
+    ua.add_argument("username")
+    ua.add_argument("--role", default="clinician", choices=["clinician", "admin"])
+    ua.add_argument("--password-stdin", action="store_true",
+                    help="read the password from standard input (else one is generated)")
+    usub.add_parser("list", parents=[where], help="the accounts (never their hashes)")
+    for name, what in (("disable", "refuse its sign-in from now on"),
+                       ("enable", "allow its sign-in again")):
+        usub.add_parser(name, parents=[where], help=what).add_argument("username")
+    up = usub.add_parser("passwd", parents=[where], help="set a new password")
+    up.add_argument("username")
+    up.add_argument("--password-stdin", action="store_true",
+                    help="read the password from standard input (else one is generated)")
+    user.set_defaults(func=_user)
     return p
+
+
+def _user(args: argparse.Namespace) -> int:
+    """``gaitdash user …`` on the configured database (migrated first, like the server)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from app.accounts import (
+        AccountError,
+        add_user,
+        generate_password,
+        list_users,
+        set_disabled,
+        set_password,
+    )
+    from app.db import Database, migrate
+    from app.settings import Settings
+
+    prog = f"gaitdash user {args.user_command}"
+    try:
+        settings = Settings.from_env(data_dir=args.data_dir, database_url=args.database_url)
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        migrate(settings.database_url)
+        db = Database(settings.database_url)
+    except (ValueError, SQLAlchemyError) as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 2
+
+    def password() -> tuple[str, bool]:
+        if args.password_stdin:
+            return sys.stdin.readline().rstrip("\n"), False
+        return generate_password(), True
+
+    try:
+        if args.user_command == "add":
+            pw, generated = password()
+            info = add_user(db, args.username, pw, args.role)
+            print(f"added {info.role} {info.username}")
+            if generated:
+                print(f"password (shown once): {pw}")
+        elif args.user_command == "list":
+            for u in list_users(db):
+                state = "disabled" if u.disabled else "active"
+                print(f"{u.username:<24} {u.role:<10} {state:<9} created "
+                      f"{u.created_at:%Y-%m-%d %H:%M} password set "
+                      f"{u.password_changed_at:%Y-%m-%d %H:%M} UTC")
+        elif args.user_command in ("disable", "enable"):
+            set_disabled(db, args.username, args.user_command == "disable")
+            print(f"{args.username}: {args.user_command}d")
+        elif args.user_command == "passwd":
+            pw, generated = password()
+            set_password(db, args.username, pw)
+            print(f"{args.username}: password changed")
+            if generated:
+                print(f"password (shown once): {pw}")
+    except AccountError as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 1
+    except SQLAlchemyError as e:
+        print(f"{prog}: database error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        db.dispose()
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
