@@ -112,3 +112,19 @@ def walk_analysis() -> Analysis:
 
     return analyse_recording(synthetic.walk(0, "clean").recording,
                              calibrations=synthetic.suit_calibrations(0, "clean"))
+
+
+@pytest.fixture
+def fresh_url(db_url: str, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    """A second, empty database on the same backend as ``db_url`` (a restore target)."""
+    if db_url.startswith("sqlite"):
+        yield f"sqlite:///{tmp_path / 'restored.db'}"
+        return
+    server = request.getfixturevalue("pg_url")
+    name = f"gaitdash_fresh_{uuid.uuid4().hex[:10]}"
+    url = pg.create_database(server, name)
+    try:
+        yield url
+    finally:
+        pg.drop_database(server, name)
+

@@ -26,7 +26,7 @@ def test_no_request_the_schema_allows_or_nearly_allows_makes_a_5xx(tmp_path: Pat
             [str(SCHEMATHESIS), "run", f"{srv.url}/openapi.json", "--checks",
              "not_a_server_error", "--max-examples", "30", "--seed", "1",
              "--no-color"],
-            capture_output=True, text=True, timeout=600)
+            capture_output=True, text=True, timeout=600, cwd=tmp_path)  # its cache there
         log = srv.log.read_text()[-6000:]
     out = run.stdout + run.stderr
     cases = re.search(r"(\d+) generated", out)

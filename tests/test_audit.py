@@ -9,7 +9,6 @@ import io
 import subprocess
 import time
 import uuid
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
 from functools import cache
@@ -23,7 +22,6 @@ from fastapi import FastAPI, Request
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 
-from app import pg
 from app.audit import event_row, record
 from app.auth import LOCAL_CLINICIAN, CurrentPrincipal
 from app.cli import main
@@ -213,21 +211,6 @@ def test_a_failed_audit_write_refuses_the_request(audited: Audited) -> None:
     lines, _ = audit(audited.settings, "--session", audited.kept)
     assert acts(lines) == ["export", "view", "upload"]
     assert "kind=opensense.sto" in lines[0].rest
-
-
-@pytest.fixture
-def fresh_url(db_url: str, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """A second, empty database on the same backend as ``db_url``."""
-    if db_url.startswith("sqlite"):
-        yield f"sqlite:///{tmp_path / 'restored.db'}"
-        return
-    server = request.getfixturevalue("pg_url")
-    name = f"gaitdash_audit_{uuid.uuid4().hex[:10]}"
-    url = pg.create_database(server, name)
-    try:
-        yield url
-    finally:
-        pg.drop_database(server, name)
 
 
 def _data(cmd: str, *args: str, settings: Settings) -> list[str]:

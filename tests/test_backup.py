@@ -8,9 +8,7 @@ import io
 import json
 import shutil
 import tarfile
-import uuid
 import zipfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -20,7 +18,6 @@ import pytest
 from _server import ServerProcess, wait_ready
 from sqlalchemy import func, inspect, select, text
 
-from app import pg
 from app.backup import BackupError, backup, restore
 from app.cli import main
 from app.db import Database
@@ -92,21 +89,6 @@ def source(db_url: str, tmp_path_factory: pytest.TempPathFactory) -> Source:
         seen = read_back(srv)
     assert set(by_subject) == {"DEMO-001", "P-ALPHA", "P-BETA"}
     return Source(Settings(data_dir=data_dir, database_url=db_url), by_subject, seen)
-
-
-@pytest.fixture
-def fresh_url(db_url: str, request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """A second, empty database on the same backend as ``db_url``."""
-    if db_url.startswith("sqlite"):
-        yield f"sqlite:///{tmp_path / 'restored.db'}"
-        return
-    server = request.getfixturevalue("pg_url")
-    name = f"gaitdash_restore_{uuid.uuid4().hex[:10]}"
-    url = pg.create_database(server, name)
-    try:
-        yield url
-    finally:
-        pg.drop_database(server, name)
 
 
 def data(cmd: str, *args: str, settings: Settings) -> list[str]:
