@@ -54,7 +54,9 @@ def _plain_error(err: Any) -> dict[str, Any]:
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api(_: Request, e: ApiError) -> JSONResponse:
-        return JSONResponse(_body(e.code, e.message, e.detail), status_code=e.status)
+        retry = (e.detail or {}).get("retry_after_s") if e.status in (429, 503) else None
+        return JSONResponse(_body(e.code, e.message, e.detail), status_code=e.status,
+                            headers={"Retry-After": str(retry)} if retry is not None else None)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, e: StarletteHTTPException) -> JSONResponse:

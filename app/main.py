@@ -44,6 +44,7 @@ class AppState:
     emulator: Any = None
     import_pool: Any = None
     viewers: Any = None
+    upload_limiter: Any = None
 
 
 def state_of(request: Request) -> AppState:
@@ -76,6 +77,11 @@ def create_app(settings: Settings) -> FastAPI:
         jobs = JobRunner(db, store, workers=settings.analysis_workers,
                          load_recording=_load_recording)
         st = AppState(settings, db, store, jobs, WebSocketRegistry())
+        from app.ratelimit import Limiter, parse_rate
+
+        per, window = parse_rate(settings.upload_rate)
+        st.upload_limiter = Limiter("uploads", concurrent=settings.upload_concurrent,
+                                    per_window=per, window_s=window)
         app.state.gaitdash = st
         recovered = jobs.recover()
         from app.live import LiveManager, recover_journal

@@ -49,6 +49,8 @@ class Settings:
         public_origin: the origin browsers see (``https://gait.example.org``) when the server
             sits behind a TLS proxy; WebSockets from any other Origin are refused. Empty: the
             request's own ``Host`` is the only origin accepted.
+        upload_rate, upload_concurrent: per principal, at most COUNT uploads per SECONDS
+            (``"60/600"``) and this many at once; more answer 429 with ``Retry-After``.
         dev_docs: serve FastAPI's Swagger UI at ``/docs`` (development only: it loads its
             script from a CDN and runs an inline one). ``/openapi.json`` is always served.
     """
@@ -65,6 +67,8 @@ class Settings:
     allow_remote: bool = False
     public_origin: str = ""
     dev_docs: bool = False
+    upload_rate: str = "60/600"
+    upload_concurrent: int = 2
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -81,6 +85,11 @@ class Settings:
             raise ValueError(f"xbee_mode must be at, api1 or api2, not {self.xbee_mode!r}")
         if self.max_upload_bytes <= 0:
             raise ValueError("max_upload_bytes must be positive")
+        from app.ratelimit import parse_rate
+
+        parse_rate(self.upload_rate)
+        if self.upload_concurrent < 1:
+            raise ValueError("upload_concurrent must be ≥ 1")
         if self.analysis_workers < 1:
             raise ValueError("analysis_workers must be ≥ 1")
 
@@ -108,6 +117,8 @@ class Settings:
             "allow_remote": env.get("GAITDASH_ALLOW_REMOTE", "0") in ("1", "true", "yes"),
             "public_origin": env.get("GAITDASH_PUBLIC_ORIGIN", "").rstrip("/"),
             "dev_docs": env.get("GAITDASH_DEV_DOCS", "0") in ("1", "true", "yes"),
+            "upload_rate": env.get("GAITDASH_UPLOAD_RATE", "60/600"),
+            "upload_concurrent": int(env.get("GAITDASH_UPLOAD_CONCURRENT", "2")),
         }
         kw.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kw)

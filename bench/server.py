@@ -262,7 +262,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_made = time.perf_counter() - t_start
     rows: list[Row] = []
     with tempfile.TemporaryDirectory(prefix="gaitdash-bench-") as tmp:
-        srv = ServerProcess(Path(tmp) / "data", args.database_url)
+        # the load generator uploads back to back on purpose: no per-principal upload limit
+        srv = ServerProcess(Path(tmp) / "data", args.database_url,
+                            env={"GAITDASH_UPLOAD_RATE": "1000000/1",
+                                 "GAITDASH_UPLOAD_CONCURRENT": "64"})
         with srv, srv.client() as c:
             backend = c.get("/api/health").json()["database"]
             print(f"gaitdash server bench — {backend}, {os.cpu_count()} CPUs, 1 analysis worker; "

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import os
 import stat
+from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
 
@@ -131,3 +132,53 @@ def test_every_door_that_creates_a_subject_checks_its_code(server: ServerProcess
         assert "pseudonymous" in up.json()["error"]["message"]
         assert live.status_code == 422, live.text
     assert subjects.status_code == 200 and all(s["code"] != code for s in subjects.json())
+
+
+def test_uploads_are_rate_limited_per_principal(tmp_path: Path) -> None:
+    """Tried: a fourth upload inside the window (429, Retry-After, the words), and a second
+    upload while a slow one is still streaming in (429 'in progress'), then one after it."""
+    import threading
+    import time
+
+    import httpx
+
+    env = {"GAITDASH_UPLOAD_RATE": "4/60", "GAITDASH_UPLOAD_CONCURRENT": "1"}
+    with ServerProcess(tmp_path / "data", env=env) as srv, srv.client() as c:
+        def slow_body() -> Iterator[bytes]:
+            data = _csv()
+            for i in range(0, len(data), len(data) // 8):
+                time.sleep(0.25)
+                yield data[i:i + len(data) // 8]
+
+        results: dict[str, int] = {}
+
+        def slow() -> None:
+            boundary = "gaitdashboundary"
+            head = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; "
+                    f"filename=\"slow.csv\"\r\nContent-Type: text/csv\r\n\r\n").encode()
+
+            def body() -> Iterator[bytes]:
+                yield head
+                yield from slow_body()
+                yield f"\r\n--{boundary}--\r\n".encode()
+
+            with httpx.Client(base_url=srv.url, timeout=60) as c2:
+                r = c2.post("/api/sessions", content=body(), headers={
+                    "content-type": f"multipart/form-data; boundary={boundary}"})
+                results["slow"] = r.status_code
+
+        t = threading.Thread(target=slow)
+        t.start()
+        time.sleep(0.8)  # the slow upload holds the one slot
+        busy = c.post("/api/sessions", files=[("file", ("x.csv", io.BytesIO(b"bad")))])
+        t.join()
+        assert results["slow"] == 202
+        assert busy.status_code == 429 and "in progress" in busy.json()["error"]["message"]
+        for _ in range(3):  # uploads 2–4 of the window (a refused one does not count)
+            assert c.post("/api/sessions", files=[("file", ("x.csv", io.BytesIO(b"bad")))]
+                          ).status_code == 422
+        limited = c.post("/api/sessions", files=[("file", ("x.csv", io.BytesIO(b"bad")))])
+        assert limited.status_code == 429, limited.text
+        assert "at most 4 per 60 s" in limited.json()["error"]["message"]
+        assert 0 < int(limited.headers["retry-after"]) <= 60
+        assert c.get("/api/sessions").status_code == 200  # other requests are not limited

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+from collections.abc import Iterator
 from datetime import datetime
 from functools import lru_cache
 from pathlib import Path
@@ -29,7 +30,7 @@ from app.upload import read_multipart
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 State = Annotated[AppState, Depends(state_of)]
 ERRORS: dict[int | str, dict[str, Any]] = {
-    c: {"model": ErrorBody} for c in (400, 404, 409, 413, 415, 422)}
+    c: {"model": ErrorBody} for c in (400, 404, 409, 413, 415, 422, 429)}
 
 UPLOAD_SCHEMA = {
     "requestBody": {
@@ -107,8 +108,18 @@ def _out(sess: Session, *, detail: bool = False) -> SessionOut:
     )
 
 
+def upload_slot(st: State, who: CurrentPrincipal) -> Iterator[None]:
+    """One of the principal's upload slots for the request (429 before the body is read)."""
+    with st.upload_limiter.slot(who.id):
+        yield
+
+
+UploadSlot = Annotated[None, Depends(upload_slot)]
+
+
 @router.post("", status_code=202, openapi_extra=UPLOAD_SCHEMA, responses=ERRORS)
-async def upload_session(request: Request, st: State, who: CurrentPrincipal) -> SessionOut:
+async def upload_session(request: Request, st: State, who: CurrentPrincipal,
+                         _slot: UploadSlot) -> SessionOut:
     """Upload a recording; the analysis runs in the background (poll the session's job)."""
     form = await read_multipart(request, st.store, st.settings.max_upload_bytes)
     try:
@@ -204,7 +215,7 @@ def _session(s: Any, session_id: str) -> Session:
 @router.post("/{session_id}/attach", status_code=202, openapi_extra=UPLOAD_SCHEMA,
              responses=ERRORS)
 async def attach_full_rate(session_id: str, request: Request, st: State,
-                           who: CurrentPrincipal) -> SessionOut:
+                           who: CurrentPrincipal, _slot: UploadSlot) -> SessionOut:
     """Attach the device's own full-rate (200 Hz RAW) recording to the live session it
     belongs to: same device id, overlapping device time. It replaces the live-rate recording
     for the analysis; the live journal stays."""
