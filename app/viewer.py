@@ -320,14 +320,15 @@ class ViewerHub:
             if now - last_reap > 1.0:
                 last_reap = now
                 self._reap(now)
-            snap = self._live_state() if self._live_state is not None else None
+            with self._lock:
+                live = [v for v in self._viewers.values() if v.live]
+            if not live or self._live_state is None:  # nothing to pose: read no state
+                continue
+            snap = self._live_state()
             if snap is None or snap.tick == last_tick:
                 continue
             last_tick = snap.tick
-            with self._lock:
-                live = [v for v in self._viewers.values()
-                        if v.live and v.session_id == snap.session_id]
-            for viewer in live:
+            for viewer in (v for v in live if v.session_id == snap.session_id):
                 try:
                     viewer.show_live(snap.segments, snap.sensors)
                 except Exception:  # one viewer's failure must not stop the others

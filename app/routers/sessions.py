@@ -267,7 +267,7 @@ def get_session(session_id: str, request: Request, st: State, who: CurrentPrinci
         events = list(sess.events or [])
         ready = sess.analysis is not None
     if ready:
-        stored = _analysis(st, session_id)
+        stored = stored_analysis(st, session_id)
         t = stored.time_s
         out.timeline = {"t0": float(t[0]) if t.size else 0.0,
                         "t1": float(t[-1]) if t.size else 0.0,
@@ -328,7 +328,9 @@ def _series_cached(path: str, sha256: str, kind: str, max_points: int,
                                  t_range=t_range)
 
 
-def _analysis(st: AppState, session_id: str) -> StoredAnalysis:
+def stored_analysis(st: AppState, session_id: str) -> StoredAnalysis:
+    """A session's stored analysis arrays (loaded once per artifact checksum); 409 while
+    it has none. The 3D viewer reads its poses through this too."""
     return _stored_analysis(*_artifact_ref(st, session_id, "analysis"))
 
 
@@ -375,7 +377,7 @@ def get_agreement(session_id: str, st: State, who: CurrentPrincipal,
         out: dict[str, Any] = {"agreement": sess.analysis.agreement,
                                "quality": sess.analysis.quality}
     if points:
-        stored = _analysis(st, session_id)
+        stored = stored_analysis(st, session_id)
         scatter: dict[str, dict[str, dict[str, list[float]]]] = {}
         for key, arr in stored.groups.get("ba", {}).items():
             seg, axis = key.split("/", 1)
@@ -418,7 +420,7 @@ def export_angles(session_id: str, request: Request, st: State, who: CurrentPrin
                   ) -> PlainTextResponse:
     from app.exports import stored_angles_csv
 
-    text = stored_angles_csv(_analysis(st, session_id), session_id=session_id)
+    text = stored_angles_csv(stored_analysis(st, session_id), session_id=session_id)
     record(st, who, "export", session_id, request, kind="angles.csv")
     return PlainTextResponse(text, media_type="text/csv")
 
@@ -428,6 +430,6 @@ def export_sto(session_id: str, request: Request, st: State, who: CurrentPrincip
                ) -> PlainTextResponse:
     from app.exports import stored_opensense_sto
 
-    text = stored_opensense_sto(_analysis(st, session_id))
+    text = stored_opensense_sto(stored_analysis(st, session_id))
     record(st, who, "export", session_id, request, kind="opensense.sto")
     return PlainTextResponse(text, media_type="text/plain")

@@ -57,14 +57,14 @@ def _viewer_out(v: Viewer) -> dict[str, Any]:
 
 
 def _recorded(st: AppState, session_id: str) -> tuple[RecordedPoses, float | None]:
-    from app.routers.sessions import _analysis
+    from app.routers.sessions import stored_analysis
 
     with st.db.session() as s:
         sess = s.get(Session, session_id)
         if sess is None:
             raise ApiError(404, "not_found", f"no session {session_id}")
         height = sess.subject.height_m if sess.subject else None
-    stored = _analysis(st, session_id)
+    stored = stored_analysis(st, session_id)
     if not stored.groups.get("segment_quat"):
         raise ApiError(409, "no_segments", f"session {session_id} has no segment orientations "
                        "(no common still period or no pelvis module): nothing to draw")
