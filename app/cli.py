@@ -83,9 +83,14 @@ def _emulate(args: argparse.Namespace) -> int:
                         stall_every_s=args.stall_every, stall_s=args.stall_s,
                         disconnect_every_s=args.disconnect_every,
                         disconnect_s=args.disconnect_s)
+        disturbance = None
+        if args.disturb:
+            from fusion.synthetic import MagDisturbance
+
+            disturbance = MagDisturbance(module=args.disturb, strength_ut=args.disturb_ut)
         emulator = Emulator(mode=args.mode, seed=args.seed, profile=args.profile,
                             link=args.link, faults=faults, duration_s=args.duration,
-                            record_limit=1000)
+                            record_limit=1000, mag_disturbance=disturbance)
         return run_foreground(emulator, sys.stdout)
     except (ValueError, OSError) as e:
         print(f"gaitdash emulate: {e}", file=sys.stderr)
@@ -203,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--profile", default="clean", choices=["ideal", "clean", "paper_hardware"])
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)
+    from fusion.conventions import MODULE_SEGMENTS
     from hardware.ports import EMULATOR_LINK_DEFAULT
 
     emu = sub.add_parser("emulate", help="emulate the suit on a pseudo-terminal (prints its path "
@@ -228,6 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="close the pty pair every S seconds and reopen behind the same link")
     emu.add_argument("--disconnect-s", type=float, default=1.0, metavar="S",
                      help="how long the device stays unplugged")
+    emu.add_argument("--disturb", default=None, metavar="MODULE",
+                     choices=list(MODULE_SEGMENTS),
+                     help="a local magnetic field at this module while the subject walks "
+                          "(e.g. M6, the right shank)")
+    emu.add_argument("--disturb-ut", type=float, default=30.0, metavar="UT",
+                     help="its strength in µT (default 30)")
     emu.set_defaults(func=_emulate)
 
     srv = sub.add_parser("serve", help="run the server (FastAPI on uvicorn)")

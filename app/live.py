@@ -47,11 +47,13 @@ class LiveSnapshot:
     link: dict[str, Any] = field(default_factory=dict)
     frames: int = 0
     last_seq: int | None = None  # raw u16 sequence number of the newest frame fused
+    mag_disturbed: list[str] = field(default_factory=list)  # segments, heading from the gyro
 
     def to_json(self) -> dict[str, Any]:
         return {"tick": self.tick, "session_id": self.session_id, "time_s": self.time_s,
                 "sensors": self.sensors, "segments": self.segments, "joints": self.joints,
-                "link": self.link, "frames": self.frames, "last_seq": self.last_seq}
+                "link": self.link, "frames": self.frames, "last_seq": self.last_seq,
+                "mag_disturbed": self.mag_disturbed}
 
 
 def _floats(a: Any) -> list[float]:
@@ -116,7 +118,7 @@ class LiveManager:
             self._link, self._session_id = link, session_id
             self._calibrations = {m: CalibrationRecord.from_dict(d)
                                   for m, d in cal_dicts.items()}
-            self._fusion = LiveFusion(self._calibrations)
+            self._fusion = LiveFusion(self._calibrations, self.st.settings.filter_settings())
             self._frames = 0
             self._stop.clear()
             self._thread = threading.Thread(target=self._consume, name="live-fusion",
@@ -159,7 +161,8 @@ class LiveManager:
                 segments={k: _floats(v) for k, v in state.segment_quat.items()},
                 joints={k: _floats(v) for k, v in state.joint_angles_deg.items()},
                 link=self._link_health(),
-                frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq)
+                frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq,
+                mag_disturbed=list(state.magnetically_disturbed))
 
     def _link_health(self) -> dict[str, Any]:
         assert self._link is not None

@@ -17,7 +17,7 @@ from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
 from fusion.settings import FilterSettings
 
-__all__ = ["ModuleEstimate", "estimate_module", "estimate_orientation"]
+__all__ = ["ModuleEstimate", "estimate_module", "estimate_orientation", "still_field"]
 
 
 @dataclass(frozen=True)
@@ -58,12 +58,16 @@ def _mean_vector(a: FloatArray, ok: np.ndarray) -> FloatArray | None:
     return sel.mean(axis=0) if len(sel) else None
 
 
-def _still_field(mag: FloatArray, ok: np.ndarray, a_mean: FloatArray,
-                 m_mean: FloatArray) -> tuple[float, float] | None:
-    """Reference field of the still period: (mean norm, dip in degrees, positive down)."""
+def still_field(mag: FloatArray, ok: np.ndarray, a_mean: FloatArray) -> tuple[float, float] | None:
+    """Reference field of a still period for the disturbance rejection: (mean norm, dip in
+    degrees, positive down) of the calibrated ``mag`` rows marked ``ok``, the dip against
+    the mean specific force ``a_mean`` (gravity, when still). ``None`` without samples."""
     sel = mag[ok & np.all(np.isfinite(mag), axis=1)]
+    if not len(sel):
+        return None
+    m_mean = sel.mean(axis=0)
     na, nm = float(np.linalg.norm(a_mean)), float(np.linalg.norm(m_mean))
-    if not len(sel) or not na > 0.0 or not nm > 0.0:
+    if not na > 0.0 or not nm > 0.0:
         return None
     up_part = float(np.dot(a_mean, m_mean)) / (na * nm)
     dip = float(np.degrees(np.arcsin(np.clip(-up_part, -1.0, 1.0))))
@@ -124,7 +128,7 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
             cal = mag_arr if params.calibration is None else params.calibration.apply_mag(mag_arr)
             m_mean = _mean_vector(np.asarray(cal[s0:s1]), m_ok[s0:s1])
             if params.settings.mag_rejection and a_mean is not None and m_mean is not None:
-                mag_ref = _still_field(np.asarray(cal[s0:s1]), m_ok[s0:s1], a_mean, m_mean)
+                mag_ref = still_field(np.asarray(cal[s0:s1]), m_ok[s0:s1], a_mean)
         if q_init is None and a_mean is not None and (mag_arr is None or m_mean is not None):
             q_init = quat_from_acc_mag(a_mean, m_mean)
     cal_rec = params.calibration

@@ -56,6 +56,7 @@ from hardware.xbee import Mode
 
 if TYPE_CHECKING:
     from fusion.recording import Recording
+    from fusion.synthetic import MagDisturbance
 
 #: Bits per byte on the UART (8N1: start, 8 data, stop).
 BITS_PER_BYTE: Final = 10
@@ -255,13 +256,16 @@ class Emulator:
     ``start()`` opens the pty and the link before returning and streams in a daemon thread;
     ``run()`` streams in the calling thread. ``duration_s`` stops after that long (None: loop
     forever). ``record_limit`` bounds :attr:`sent_frames` (oldest first out).
+    ``mag_disturbance``: a local magnetic field at one module of the default walk (what a
+    steel frame or a magnet near a shank does to the live view).
     """
 
     def __init__(self, *, mode: Mode = "at", seed: int = 0, profile: str = "clean",
                  recording: Recording | None = None, link: str | os.PathLike[str] | None = None,
                  faults: Faults | None = None, baudrate: int = 115200,
                  duration_s: float | None = None, chunk_bytes: int = 16,
-                 record_limit: int = 20_000, register: bool = True) -> None:
+                 record_limit: int = 20_000, register: bool = True,
+                 mag_disturbance: MagDisturbance | None = None) -> None:
         if mode not in XBEE_MODES:
             raise ValueError(f"mode must be one of {XBEE_MODES}, got {mode!r}")
         from hardware.device import default_config
@@ -270,6 +274,7 @@ class Emulator:
         self.seed = int(seed)
         self.profile = profile
         self._recording = recording
+        self.mag_disturbance = mag_disturbance
         self.link = Path(link if link is not None else EMULATOR_LINK_DEFAULT)
         self.faults = faults or Faults()
         self.baudrate = int(baudrate)
@@ -433,7 +438,8 @@ class Emulator:
         if rec is None:
             from fusion.synthetic import walk
 
-            rec = walk(seed=self.seed, profile=self.profile).recording
+            rec = walk(seed=self.seed, profile=self.profile,
+                       mag_disturbance=self.mag_disturbance).recording
         return device_stream(rec, self.config, loop=True)
 
     def _wire(self, frame: Frame) -> bytes:

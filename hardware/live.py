@@ -29,6 +29,8 @@ from fusion import (
 )
 from fusion.chain import ChainAlignment
 from fusion.conventions import GRAVITY_M_S2
+from fusion.estimate import still_field
+from fusion.kernel import F_MAG_DISTURBED
 from fusion.recording import ModuleSignals
 from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
@@ -52,6 +54,9 @@ class LiveState:
     segment_quat: dict[str, FloatArray]
     joint_angles_deg: dict[str, FloatArray]
     settled: bool
+    #: segments whose magnetometer the last chunk judged disturbed (the extended form's
+    #: rejection: their heading is held by the gyro meanwhile)
+    magnetically_disturbed: tuple[str, ...] = ()
 
 
 class LiveFusion:
@@ -59,8 +64,9 @@ class LiveFusion:
 
     Args:
         calibrations: per module id ("M1" …) magnetometer/gyro calibration records.
-        settings: stage-1 settings; ``gyro_samples`` is forced to ``"interval_mean"``
-            (LIVE frames carry increments).
+        settings: stage-1 settings (default the plain paper form; the server passes its
+            configured form, the extended one unless ``GAITDASH_FILTER=paper``);
+            ``gyro_samples`` is forced to ``"interval_mean"`` (LIVE frames carry increments).
         settle_s: how much of the stream's start is used for the offset and alignment.
     """
 
@@ -133,9 +139,26 @@ class LiveFusion:
                     q0[seg] = init
             self._filters[seg] = DoubleStageFilter(
                 self.settings, cal, gyro_offset_rad_s=offset, initial_orientation=init,
-                use_magnetometer=sig.mag is not None)
+                use_magnetometer=sig.mag is not None,
+                mag_reference=self._still_reference(sig, cal, still))
         if "pelvis" in q0 and len(q0) == len(self._filters):
             self._alignment = align_chain({s: q[None, :] for s, q in q0.items()}, (0, 1))
+
+    def _still_reference(self, sig: ModuleSignals, cal: CalibrationRecord | None,
+                         still: tuple[int, int] | None) -> tuple[float, float] | None:
+        """The disturbance rejection's reference field from the rest, as the batch analysis
+        takes it (the calibration record's wins inside the filter when it has one)."""
+        if not self.settings.mag_rejection or still is None or sig.mag is None \
+                or sig.mag_valid is None:
+            return None
+        if cal is not None and cal.field_norm is not None and cal.dip_deg is not None:
+            return None
+        acc = sig.specific_force()
+        assert acc is not None
+        s0, s1 = still
+        mag = sig.mag if cal is None else cal.apply_mag(sig.mag)
+        return still_field(np.asarray(mag[s0:s1]), np.asarray(sig.mag_valid[s0:s1]),
+                           np.nanmean(acc[s0:s1], axis=0))
 
     def _align_when_still(self, frames: Sequence[DataFrame],
                           sensor: Mapping[str, FloatArray]) -> None:
@@ -173,6 +196,7 @@ class LiveFusion:
         assert self.config is not None
         frame_s = self.config.stream_divider / self.config.sample_rate_hz
         sensor: dict[str, FloatArray] = {}
+        disturbed: list[str] = []
         t_last = float("nan")
         for seg, sig in self._signals(frames).items():
             filt = self._filters.get(seg)
@@ -188,9 +212,11 @@ class LiveFusion:
                             mag_valid=sig.mag_valid)
             sensor[seg] = q[-1]
             t_last = float(sig.time_s[-1])
+            if np.any(filt.diagnostics.flags & F_MAG_DISTURBED):
+                disturbed.append(seg)
         if self._alignment is None:
             self._align_when_still(frames, sensor)
         segs = segment_orientations(sensor, self._alignment) if self._alignment else {}
         angles = joint_angles(segs) if segs else {}
-        self._state = LiveState(t_last, sensor, segs, angles, True)
+        self._state = LiveState(t_last, sensor, segs, angles, True, tuple(disturbed))
         return self._state

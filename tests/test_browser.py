@@ -595,3 +595,37 @@ def test_a_dropped_link_is_shown_not_hidden(browser: Browser, tmp_path: Path,
         emu.stop()
     r, g, b = (int(x) for x in colour[colour.index("(") + 1:colour.index(")")].split(",")[:3])
     assert r > g and r > b, f"LINK LOST is not shown in red: {colour}"
+
+
+def test_the_live_view_says_which_module_is_magnetically_disturbed(
+        browser: Browser, tmp_path: Path, shots: Path) -> None:
+    """A 30 µT field at the right shank while the emulated subject walks (what a steel frame
+    does): the link bar says which module's heading the gyro now holds; the field is named
+    undisturbed before the walk starts."""
+    from fusion import synthetic
+    from fusion.synthetic import MagDisturbance
+    from hardware.emulator import Emulator
+
+    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False,
+                   mag_disturbance=MagDisturbance(module="M6", strength_ut=30.0))
+    emu.start()
+    context = browser.new_context(viewport={"width": 1366, "height": 768})
+    page = context.new_page()
+    try:
+        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv:
+            with srv.client() as c:  # the emulated suit's figure-eight calibrations
+                for module, rec in synthetic.suit_calibrations(0, "clean").items():
+                    c.put(f"/api/modules/{module}/calibration",
+                          json=rec.to_dict()).raise_for_status()
+            sign_in(context, *as_admin(srv))
+            page.goto(f"{srv.url}/#/live")
+            page.click("#live-connect")
+            expect(page.locator("#live-magnetic")).to_have_text("magnetic field undisturbed",
+                                                                timeout=20_000)
+            expect(page.locator("#live-magnetic")).to_have_text(
+                "magnetic field disturbed: Right shank (heading from the gyro)", timeout=40_000)
+            _shot(page, shots, "live-magnetic-disturbance")
+            page.click("#live-stop")
+    finally:
+        context.close()
+        emu.stop()

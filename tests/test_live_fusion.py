@@ -207,3 +207,42 @@ def test_a_capture_started_mid_walk_aligns_at_the_next_stand() -> None:
     idx = sample_index(np.array(times))
     truth = walk().truth.joint_angles_deg["right_knee"][idx]
     assert np.all(np.sqrt(np.mean((np.array(angles) - truth) ** 2, axis=0)) < 1.5)
+
+
+def test_the_live_view_runs_the_configured_form_and_holds_a_disturbed_shank() -> None:
+    """The live view runs the same stage-1 form as the recorded analyses (the server passes
+    its ``filter_settings()``): with the extended form a 30 µT field at the right shank during
+    the walk is rejected on the LIVE stream too, and the knee stays within 2° of the truth,
+    where the plain form's knee rotation turns by > 4°. Without calibration records the
+    rejection's reference field comes from the settling rest, as in the batch analysis."""
+    from fusion import FilterSettings
+    from fusion.synthetic import MagDisturbance
+
+    disturbed = synthetic.walk(0, "clean", mag_disturbance=MagDisturbance(module="M6",
+                                                                           strength_ut=30.0))
+    frames = through_the_wire(list(device_stream(disturbed.recording, default_config("at"),
+                                                 loop=False)))
+
+    def live_knee(fusion: LiveFusion) -> np.ndarray:
+        times, knee = [], []
+        for f in frames:
+            state = fusion.push([f])
+            if "right_knee" in state.joint_angles_deg and isinstance(f, DataFrame):
+                times.append(state.time_s)
+                knee.append(state.joint_angles_deg["right_knee"])
+        truth = disturbed.truth.joint_angles_deg["right_knee"][sample_index(np.array(times))]
+        return np.sqrt(np.mean((np.array(knee) - truth) ** 2, axis=0))
+
+    plain = live_knee(LiveFusion(cals()))
+    extended = live_knee(LiveFusion(cals(), FilterSettings.extended()))
+    assert plain[2] > 4.0, f"the disturbance should turn the plain live knee: {plain}"
+    assert np.all(extended < 2.0), f"extended live knee RMSE {extended} (plain {plain})"
+
+    uncalibrated = LiveFusion({}, FilterSettings.extended())
+    uncalibrated.push(frames[:400])
+    ref = uncalibrated._filters["right_shank"].state.mag_reference
+    assert ref is not None, "the settling rest should give the rejection its reference field"
+    sig = disturbed.recording.modules["right_shank"]
+    assert sig.mag is not None
+    field = np.linalg.norm(sig.mag[:100], axis=1).mean()
+    assert ref[0] == pytest.approx(field, rel=0.02)

@@ -5,7 +5,7 @@
 import { getJSON, postJSON } from "./api.js";
 import { closedForAuth } from "./principal.js";
 import { h } from "./dom.js";
-import { JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label, jointTitle } from "./conventions.js";
+import { JOINTS, COLUMN_LABEL, COLUMN_DASH, MODULE_OF, colourOf, columnsOf, label, jointTitle } from "./conventions.js";
 import { draw, timeLayout, purge, isDrawn } from "./plots.js";
 import { Viewer } from "./viewer.js";
 import { renderCheck, calibrationOffer, modulesToCalibrate } from "./live_check.js";
@@ -25,6 +25,7 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   let lastMsg = 0;  // when the last new frame arrived
   let lastFrames = -1;
   let lastLink = null;
+  let magDisturbed = [];  // segments whose heading the gyro holds (the extended form's rejection)
   let lastTick = -1;
   let buffer = [];
   let viewer = null;
@@ -95,8 +96,24 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       item("frames/s", Number.isFinite(l.frames_per_s) ? l.frames_per_s.toFixed(1) : "—", "live-frames"),
       item("dropped frames", l.dropped_frames ?? "—"), item("CRC errors", l.crc_errors ?? "—"),
       item("reconnects", l.reconnects ?? "—"),
+      running ? magneticItem() : null,
       lost && silent && lastMsg ? item("no data for", `${((performance.now() - lastMsg) / 1000).toFixed(1)} s`) : null,
     ].filter(Boolean));
+  }
+
+  // a field whose strength or dip is off the reference is not trusted for heading; on a module
+  // without a calibration record the cause is more likely its own iron than the room's
+  function magneticItem() {
+    const uncal = (seg) => Array.isArray(calibrated) && !calibrated.includes(MODULE_OF[seg]);
+    const room = magDisturbed.filter((seg) => !uncal(seg));
+    const own = magDisturbed.filter(uncal);
+    const parts = [];
+    if (room.length) parts.push(`disturbed: ${room.map(label).join(", ")} (heading from the gyro)`);
+    if (own.length) parts.push(`inconsistent, not calibrated: ${own.map(label).join(", ")}`);
+    return h("span", { class: `link-item${parts.length ? " mag-warn" : ""}`, id: "live-magnetic",
+      title: "a field whose strength or dip is off the reference is not trusted for heading: "
+        + "the gyro holds the heading meanwhile" },
+    h("span", { class: "muted" }, "magnetic field "), parts.length ? parts.join("; ") : "undisturbed");
   }
 
   // ---- WebSocket: ack every message, or the server sends no more
@@ -113,6 +130,7 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       // new frame, not no message
       if (m.frames !== lastFrames) { lastFrames = m.frames; lastMsg = performance.now(); }
       lastLink = m.link;
+      magDisturbed = Array.isArray(m.mag_disturbed) ? m.mag_disturbed : [];
       if (m.session_id) sessionId = m.session_id;
       // a new capture starts a new picture (the first messages may still carry the old one)
       if (m.session_id !== plotSession) { plotSession = m.session_id; buffer = []; resetPlots(); }
