@@ -25,6 +25,7 @@ from fusion.calibration import CalibrationRecord, calibrate_module
 from fusion.chain import align_chain, joint_angles, segment_orientations, trajectory_points
 from fusion.estimate import ModuleEstimate, estimate_module, estimate_orientation
 from fusion.filter import DoubleStageFilter, FilterDiagnostics, FilterState, FusionParams, warm_up
+from fusion.hinge_heading import HingeHeading, constraint_knee_angles, hinge_heading_offset
 from fusion.joint_axis import (
     HingeAxes,
     HingeFlexion,
@@ -47,6 +48,7 @@ __all__ = [
     "FusionParams",
     "HingeAxes",
     "HingeFlexion",
+    "HingeHeading",
     "ModuleEstimate",
     "ModuleSignals",
     "OrientationAgreement",
@@ -59,11 +61,13 @@ __all__ = [
     "calibrate_module",
     "compare_angles",
     "compare_orientations",
+    "constraint_knee_angles",
     "constraint_knee_flexion",
     "detect_still",
     "estimate_module",
     "estimate_orientation",
     "hinge_flexion",
+    "hinge_heading_offset",
     "identify_hinge_axes",
     "joint_angles",
     "segment_orientations",

@@ -35,6 +35,7 @@ from fusion.chain import (
 from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
+from fusion.hinge_heading import constraint_knee_angles
 from fusion.joint_axis import constraint_knee_flexion
 from fusion.recording import ModuleSignals, Recording
 from fusion.rest import detect_still
@@ -102,6 +103,12 @@ class Analysis:
     #: the hinge constraint (:mod:`fusion.joint_axis`), per knee whose thigh and shank
     #: modules are present: a joint-angle method beside ``joint_angles_deg[...][:, 0]``
     constraint_knee_flexion_deg: dict[str, FloatArray] = field(default_factory=dict)
+    #: full 3D knee angles (N,3: flexion, adduction, internal rotation, deg; like
+    #: ``joint_angles_deg``) with the shank's heading relative to the thigh from the hinge
+    #: constraint instead of the magnetometer (:mod:`fusion.hinge_heading`, after Laidig et
+    #: al. 2017): a joint-angle method beside the 9-axis one, robust to a local field at
+    #: either module; needs the chain alignment and the knee's hinge axes
+    constraint_knee_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
 
 
 def _dropped_frames(sig: ModuleSignals) -> int:
@@ -169,7 +176,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         calibrations: per **module id** calibration records (hard/soft iron, gyro offset).
         strides: sample ranges of strides, for repeated-measures confidence intervals.
         refine_heading: take the body heading from the walking direction (batch only).
-        constraint_knees: also compute the magnetometer-free knee flexion (hinge constraint).
+        constraint_knees: also compute the magnetometer-free knee flexion and the knee
+            angles with the hinge-constraint heading (``constraint_knee_*`` fields).
     """
     settings = settings or FilterSettings()
     calibrations = calibrations or {}
@@ -219,9 +227,15 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         ref_angles = joint_angles(ref_segs)
         joint_agr, joint_pts = _joint_agreement(angles, ref_angles, strides)
     constraint: dict[str, FloatArray] = {}
+    constraint_3d: dict[str, FloatArray] = {}
     if constraint_knees and _shares_time_base(recording):
         knees = constraint_knee_flexion(recording, still=_common_still(estimates))
         constraint = {k: v.flexion_deg for k, v in knees.items()}
+        if alignment is not None and knees and first.n_samples > 1:
+            rate_hz = float(1.0 / np.median(np.diff(first.time_s)))
+            constraint_3d, _ = constraint_knee_angles(
+                quats, alignment, {k: (v.axes.j1, v.axes.j2) for k, v in knees.items()},
+                rate_hz)
     ref_agr = {seg: replace(compare_orientations(ours_cmp[seg], refs_cmp[seg], strides=strides),
                             heading_offset_deg=offset)
                for seg, offset in offsets.items()}
@@ -246,6 +260,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         reference_joint_angles_deg=ref_angles,
         still_periods_s=_still_periods(recording),
         constraint_knee_flexion_deg=constraint,
+        constraint_knee_angles_deg=constraint_3d,
     )
 
 

@@ -8,7 +8,9 @@ from functools import cache
 import numpy as np
 import pytest
 
-from fusion import analyse_recording
+from fusion import Analysis, FilterSettings, analyse_recording
+from fusion.chain import joint_angles, segment_orientations
+from fusion.hinge_heading import apply_heading_offset, constraint_knee_angles, hinge_heading_offset
 from fusion.joint_axis import (
     HingeAxes,
     constraint_knee_flexion,
@@ -19,6 +21,7 @@ from fusion.rotations import quat_conjugate, quat_from_rotvec, quat_multiply, ro
 from fusion.synthetic import MagDisturbance, SyntheticWalk, suit_calibrations, walk
 
 SIDES = ("left", "right")
+EXTENDED = FilterSettings.extended()
 
 
 @cache
@@ -226,3 +229,123 @@ def test_analysis_field_is_optional() -> None:
                                config=w.recording.config, source="test")
     an = analyse_recording(single)
     assert set(an.constraint_knee_flexion_deg) == {"right_knee"}
+
+
+# --- D: the relative heading from the hinge (Laidig et al. 2017) -------------------------
+
+
+@cache
+def extended_analysis(seed: int, disturbed: bool = False) -> Analysis:
+    return analyse_recording(session(seed, disturbed=disturbed).recording, EXTENDED,
+                             calibrations=suit_calibrations(seed, "clean"))
+
+
+def angle_rmse3(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    d = (est - truth + 180.0) % 360.0 - 180.0
+    return np.asarray(np.sqrt(np.mean(d * d, axis=0)))
+
+
+def test_heading_offset_recovers_a_turned_shank() -> None:
+    """The true orientations with the shank turned by a slow known δ(t) about the vertical:
+    the estimate undoes it to within a fraction of a degree (relative to the still period:
+    the lab's knee is not an exact hinge, and its walking-mean rotation shows as ≈ 1°)."""
+    w = session(0)
+    tr = w.truth
+    axes = true_rate_axes(w, "right")
+    t = w.time_s
+    turn = np.radians(20.0) * np.clip((t - 3.5) / 3.0, 0.0, 1.0)  # a ramp during the walk
+    q_shank = apply_heading_offset(tr.sensor_quat["right_shank"], turn)
+    still = (0, int(np.searchsorted(t, w.events.still_end_s - 0.5)))
+    hh = hinge_heading_offset(tr.sensor_quat["right_thigh"], q_shank, axes.j1, axes.j2,
+                              200.0, still=still)
+    ref = hinge_heading_offset(tr.sensor_quat["right_thigh"], tr.sensor_quat["right_shank"],
+                               axes.j1, axes.j2, 200.0, still=still)
+    err = np.degrees(hh.offset_rad + turn - ref.offset_rad)  # what the turn adds
+    mid = (t > 5.0) & (t < 6.0)  # a window's half-width off the ramp's corners
+    assert np.abs(err[mid]).max() < 0.35, np.abs(err[mid]).max()
+    assert rmse(err, 0.0 * err) < 1.0  # the corners are rounded over the window
+    assert np.abs(np.degrees(ref.offset_rad)).max() < 3.0  # the lab's non-hinge part
+    assert hh.interpolated_share == 0.0
+    # a vertical "axis" carries no heading: refused, not guessed
+    with pytest.raises(ValueError):
+        hinge_heading_offset(tr.sensor_quat["right_thigh"][:400], q_shank[:400],
+                             rotate(quat_conjugate(tr.sensor_quat["right_thigh"][0]),
+                                    [0.0, 0.0, 1.0]),
+                             rotate(quat_conjugate(q_shank[0]), [0.0, 0.0, 1.0]), 200.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_constraint_knee_angles_within_2_deg_under_a_shank_disturbance(seed: int) -> None:
+    """Clean walk, the default 12 µT field at the right shank (it turns the field, the
+    extended filter's norm/dip test cannot see it): the 9-axis knee rotation is ≈ 4.3° off,
+    the constraint-heading knee angles are within 2° on all three (≈ 0.3/0.7/0.6°)."""
+    w = session(seed, disturbed=True)
+    an = extended_analysis(seed, disturbed=True)
+    for side in SIDES:
+        knee = f"{side}_knee"
+        truth = w.truth.joint_angles_deg[knee]
+        e_c = angle_rmse3(an.constraint_knee_angles_deg[knee], truth)
+        e9 = angle_rmse3(an.joint_angles_deg[knee], truth)
+        msg = f"{knee}: constraint {e_c.round(2)}°, 9-axis {e9.round(2)}°"
+        assert np.all(e_c < 2.0), msg
+        if side == "right":
+            assert e9[2] > 2.5, msg  # the disturbance does reach the 9-axis knee rotation
+            assert e_c[2] < e9[2] - 2.0, msg
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_constraint_knee_angles_undisturbed_cost_little(seed: int) -> None:
+    """Undisturbed: the 9-axis knee is excellent (≈ 0.3/0.1/0.1°); the constraint heading
+    costs ≈ +0.2° adduction and ≈ +0.6° rotation (the lab knee's mean internal rotation in
+    gait, +1° off standing, looks to a hinge like a heading error). Margin 1°."""
+    w = session(seed)
+    an = extended_analysis(seed)
+    for side in SIDES:
+        knee = f"{side}_knee"
+        truth = w.truth.joint_angles_deg[knee]
+        e_c = angle_rmse3(an.constraint_knee_angles_deg[knee], truth)
+        e9 = angle_rmse3(an.joint_angles_deg[knee], truth)
+        assert np.all(e_c < e9 + 1.0), f"{knee}: constraint {e_c.round(2)}°, 9-axis {e9.round(2)}°"
+
+
+def test_constraint_knee_angles_mutations_fail() -> None:
+    """The 2° result is the constraint's doing: δ ≡ 0 is the 9-axis knee (rotation > 2.5°).
+    A *flipped* axis is harmless by design: it adds 180° to every sample's offset, and the
+    still period's offset, subtracted, takes it out again. A wrong axis pair costs less than
+    one might think (a random pair: rotation ≈ 1.8° instead of 0.7°) — anchored at the still
+    period and averaged over seconds, any two sensor-fixed horizontal-ish vectors carry
+    most of the relative heading; the hinge axes remove the walking-time bias."""
+    w = session(0, disturbed=True)
+    an = extended_analysis(0, disturbed=True)
+    assert an.alignment is not None
+    truth = w.truth.joint_angles_deg["right_knee"]
+    knees = constraint_knee_flexion(w.recording, still=an.alignment.still)
+    ax = knees["right_knee"].axes
+
+    def knee_angles(j1: np.ndarray, j2: np.ndarray) -> np.ndarray:
+        assert an.alignment is not None
+        ang, _ = constraint_knee_angles(an.sensor_quat, an.alignment,
+                                        {"right_knee": (j1, j2)}, 200.0)
+        return ang["right_knee"]
+
+    good = knee_angles(ax.j1, ax.j2)
+    np.testing.assert_allclose(an.constraint_knee_angles_deg["right_knee"], good)
+    e_good = angle_rmse3(good, truth)
+    assert np.all(e_good < 2.0), e_good
+    zero = segment_orientations(an.sensor_quat, an.alignment)  # δ ≡ 0
+    e0 = angle_rmse3(joint_angles(zero)["right_knee"], truth)
+    assert e0[2] > 2.5, e0
+    np.testing.assert_allclose(knee_angles(ax.j1, -ax.j2), good, atol=1e-6)
+    rng = np.random.default_rng(2)
+    e_rand = angle_rmse3(knee_angles(rng.normal(size=3), rng.normal(size=3)), truth)
+    assert e_rand[2] > e_good[2] + 0.7, (e_rand, e_good)  # measured 1.84° vs 0.66°
+
+
+def test_constraint_knee_angles_field_is_optional() -> None:
+    w = session(0)
+    an = analyse_recording(w.recording, constraint_knees=False)
+    assert an.constraint_knee_angles_deg == {}
+    an = extended_analysis(0)
+    assert set(an.constraint_knee_angles_deg) == {"left_knee", "right_knee"}
+    for v in an.constraint_knee_angles_deg.values():
+        assert v.shape == (w.time_s.size, 3)
