@@ -19,7 +19,7 @@ __all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz"]
 
 _GROUPS = ("sensor_quat", "segment_quat", "euler_deg", "joint_angles_deg", "trajectories",
            "reference_euler_deg", "reference_segment_quat", "reference_joint_angles_deg",
-           "constraint_knee_flexion_deg")
+           "constraint_knee_flexion_deg", "constraint_knee_angles_deg")
 #: Bland–Altman points (pairwise mean, difference est − ref) per segment and axis,
 #: ``ba/<seg>/<axis>``, and per joint and angle, ``ba/<joint>/<angle>``.
 BA_GROUP = "ba"

@@ -168,6 +168,7 @@ _KIND_SPEC: Final[dict[str, tuple[str, str, int]]] = {
     "reference_joints": ("reference_joint_angles_deg", "deg", 3),
     "reference_segments": ("reference_segment_quat", "1", 6),
     "constraint_knees": ("constraint_knee_flexion_deg", "deg", 3),
+    "hinge_knees": ("constraint_knee_angles_deg", "deg", 3),
 }
 KINDS: Final[tuple[str, ...]] = tuple(_KIND_SPEC)
 _TIME_DECIMALS: Final = 4  # 0.1 ms: a 200 Hz sample is 5 ms
@@ -192,6 +193,10 @@ _DESCRIPTIONS: Final = {
     "constraint_knees": "knee flexion from the hinge constraint (Seel et al. 2014): gyros and "
                         "accelerometers of thigh and shank only, no magnetometer, zero at the "
                         "still posture, degrees",
+    "hinge_knees": "knee angles (flexion, adduction, internal rotation) with the shank's "
+                   "heading relative to the thigh from the hinge constraint instead of the "
+                   "magnetometer (after Laidig et al. 2017): a local field at either module "
+                   "cannot turn them, degrees",
 }
 
 
@@ -200,7 +205,7 @@ def _columns(kind: str, name: str) -> tuple[str, ...]:
         return _QUAT_COLUMNS
     if kind in ("euler", "reference_euler"):
         return EULER_AXES
-    if kind in ("joints", "reference_joints"):
+    if kind in ("joints", "reference_joints", "hinge_knees"):
         return JOINT_ANGLE_NAMES[_JOINT_KIND[name]] if name in _JOINT_KIND else ("a", "b", "c")
     if kind == "constraint_knees":
         return ("flexion",)

@@ -256,6 +256,14 @@ def test_session_view_plots_have_data_and_the_3d_model_follows_the_scrubber(
     assert all(n > 100 for n in by_joint["left_knee"] + by_joint["right_knee"])
     assert len(by_joint["left_knee"]) == len(by_joint["right_knee"]) == 1
     assert not by_joint["left_hip"] and not by_joint["right_ankle"]
+    # … and adduction / rotation with the shank's heading from the hinge
+    hinge3d = dict(page.eval_on_selector_all(
+        ".joint-plot", "els => els.map(e => [e.dataset.joint, (e.data || []).filter(t => "
+        "t.name.endsWith('heading from the hinge')).map(t => [t.line.dash, t.y.length])])"))
+    for knee in ("left_knee", "right_knee"):
+        assert [d for d, _ in hinge3d[knee]] == ["dash", "dot"], hinge3d[knee]
+        assert all(n > 100 for _, n in hinge3d[knee])
+    assert not hinge3d["left_hip"] and not hinge3d["right_ankle"]
     # the extended filter judged every module's field: the header says so
     expect(page.locator("#quality-summary")).to_contain_text("magnetic field: undisturbed")
     frame = page.frame_locator("#viewer-frame")

@@ -196,7 +196,8 @@ def test_payload_is_json_with_real_samples(walk_analysis: Analysis, kind: str) -
              "trajectory": a.trajectories, "reference_euler": a.reference_euler_deg,
              "reference_joints": a.reference_joint_angles_deg,
              "reference_segments": a.reference_segment_quat,
-             "constraint_knees": a.constraint_knee_flexion_deg}[kind]
+             "constraint_knees": a.constraint_knee_flexion_deg,
+             "hinge_knees": a.constraint_knee_angles_deg}[kind]
     assert field, f"the walk's analysis has no {kind}"
     assert list(p["series"]) == list(field)
     for name, s in p["series"].items():

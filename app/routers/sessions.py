@@ -354,7 +354,7 @@ def stored_analysis(st: AppState, who: Principal, session_id: str, need: Need = 
 
 SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory",
                      "reference_euler", "reference_joints", "reference_segments",
-                     "constraint_knees"]
+                     "constraint_knees", "hinge_knees"]
 
 
 @router.get("/{session_id}/series", responses=ERRORS)

@@ -17,6 +17,9 @@ export function overviewTab(ctx) {
   // the knee flexion from the hinge constraint (no magnetometer): beside the 9-axis one, so a
   // disturbed shank's heading shows as the two disagreeing; analyses without it draw nothing
   const hinge = new SeriesSource(id, "constraint_knees");
+  // … and the knee's adduction and rotation with the shank's heading from the hinge instead of
+  // the room's field (the flexion of that method is the 9-axis one: not drawn twice)
+  const hinge3d = new SeriesSource(id, "hinge_knees");
   const viewerBox = h("div", { class: "viewer-box" });
   const viewer = new Viewer(viewerBox, `/api/sessions/${id}/viewer`);
   const plots = {};
@@ -58,10 +61,12 @@ export function overviewTab(ctx) {
       h("p", { class: "line-key" }, h("span", { class: "key solid" }), "flexion / dorsiflexion ",
         h("span", { class: "key dash" }), "adduction / inversion ",
         h("span", { class: "key dot" }), "internal rotation ",
-        h("span", { class: "key hinge", title: "knee flexion from the thigh's and shank's "
-          + "gyros and accelerometers only (hinge constraint, Seel et al. 2014): no "
-          + "magnetometer, so steel nearby cannot change it" }),
-        "knee flexion, no magnetometer"),
+        h("span", { class: "key-pair", title: "green, knees only: flexion from the thigh's and shank's gyros and "
+          + "accelerometers alone (hinge constraint, Seel et al. 2014); adduction and rotation "
+          + "with the shank's heading relative to the thigh from the hinge instead of the "
+          + "magnetometer (after Laidig et al. 2017). Steel near either module cannot turn "
+          + "them: where they part from the coloured lines, suspect the field." },
+        h("span", { class: "key hinge" }), "knee from the hinge, no magnetometer")),
       grid));
 
   const cursors = new Cursors();
@@ -70,7 +75,10 @@ export function overviewTab(ctx) {
   let lastReadout = 0;
 
   const refetch = debounce(async (r) => {
-    try { await Promise.all([joints.load(r), hinge.load(r).catch(() => null)]); } catch (e) {
+    try {
+      await Promise.all([joints.load(r), hinge.load(r).catch(() => null),
+        hinge3d.load(r).catch(() => null)]);
+    } catch (e) {
       console.warn("joints window", e); return;
     }
     if (range === r) render();
@@ -87,6 +95,12 @@ export function overviewTab(ctx) {
       if (hs) {
         traces.push(...seriesTraces(hs, ["flexion"], { colour: HINGE_COLOUR, width: 1.2,
           names: [`${label(j)} flexion, no magnetometer`] }));
+      }
+      const h3 = hinge3d.current() && hinge3d.current().series[j];
+      if (h3) {
+        traces.push(...seriesTraces(h3, ["adduction", "internal_rotation"], { colour: HINGE_COLOUR,
+          dashes: COLUMN_DASH.slice(1), width: 1.2, names: [`${label(j)} adduction, heading from the hinge`,
+            `${label(j)} int. rotation, heading from the hinge`] }));
       }
       const last = j.endsWith("ankle");
       return draw(plots[j], traces, timeLayout({ t: pb.t, timeline: ctx.timeline, range,
@@ -109,7 +123,8 @@ export function overviewTab(ctx) {
     async show(t) {
       if (!drawn) {
         drawn = true;
-        await hinge.loadFull().catch(() => null);  // older analyses have none: nothing drawn
+        // older analyses have none: nothing drawn
+        await Promise.all([hinge.loadFull().catch(() => null), hinge3d.loadFull().catch(() => null)]);
         const full = joints.current();
         if (joints.error || !full || !Object.keys(full.series || {}).length) {
           empty.textContent = joints.error ? `Joint angles not available: ${joints.error.message}`
