@@ -70,16 +70,19 @@ class FilterState:
         return n, float(-np.degrees(self.vector[kernel.S_MAG_REF_ELEV]))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"version": 2, "vector": [float(v) for v in self.vector]}
+        return {"version": 3, "vector": [float(v) for v in self.vector]}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FilterState:
-        """Version 2, or version 1 (before the extensions: their entries start fresh)."""
+        """Version 3; version 2 (before extension 4) or 1 (before the extensions): the
+        entries they lack start fresh."""
         vec = np.asarray(d["vector"], dtype=np.float64)
-        if d.get("version") == 1 and vec.shape == (kernel.S_LAST_DT + 1,):
+        older = {1: kernel.S_LAST_DT + 1, 2: kernel.S_STANCE_T}
+        version = d.get("version")
+        if version in older and vec.shape == (older[version],):
             vec = np.concatenate([vec, np.zeros(kernel.STATE_SIZE - vec.size)])
-        elif d.get("version") != 2 or vec.shape != (kernel.STATE_SIZE,):
-            raise ValueError("not a version-1 or version-2 filter state")
+        elif version != 3 or vec.shape != (kernel.STATE_SIZE,):
+            raise ValueError("not a version-1, -2 or -3 filter state")
         return cls(vec)
 
 

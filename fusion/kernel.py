@@ -26,7 +26,8 @@ C_ACC_IN_TAU, C_ACC_GATE = range(18, 20)
 C_MAG_REJ_NORM, C_MAG_REJ_DIP, C_MAG_REF_TAU, C_MAG_MIN_UNDIST, C_MAG_MAX_REJ, C_MAG_NEW_T, \
     C_MAG_NEW_MIN_GYR = range(20, 27)
 C_REST_BIAS_WINDOW = 27
-N_COEFFS = 28
+C_SAT_STANCE_T, C_SAT_STANCE_GYR, C_SAT_STANCE_ACC, C_SAT_TAU, C_SAT_GAIN = range(28, 33)
+N_COEFFS = 33
 
 # State layout
 S_Q = 0          # 4: orientation quaternion, sensor → earth
@@ -52,7 +53,10 @@ S_MAG_DIST_T = 35    # 1: time the field has been implausible without a break (s
 S_MAG_CAND_NORM = 36  # 1: candidate new field norm (a different room)
 S_MAG_CAND_ELEV = 37  # 1: candidate new field elevation (rad)
 S_MAG_CAND_T = 38    # 1: time the candidate has been stable while moving (s)
-STATE_SIZE = 39
+S_STANCE_T = 39      # 1: time the stance conditions have held without a break (s)
+S_SAT_PENDING = 40   # 1: 1 when the gyro saturated since the last post-saturation stance
+S_SAT_STANCE = 41    # 1: 1 during a post-saturation stance (inclination re-learnt fast)
+STATE_SIZE = 42
 
 # Diagnostic flags per sample (uint8 bit mask)
 F_ACC_USED = 1       # accelerometer correction applied
@@ -239,6 +243,12 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
     max_rej = coeffs[C_MAG_MAX_REJ]
     new_t = coeffs[C_MAG_NEW_T]
     new_min_gyr = coeffs[C_MAG_NEW_MIN_GYR]
+    stance_min_t = coeffs[C_SAT_STANCE_T]
+    sat_on = stance_min_t > 0.0
+    stance_gyr2 = coeffs[C_SAT_STANCE_GYR] ** 2
+    stance_acc = coeffs[C_SAT_STANCE_ACC]
+    sat_tau = coeffs[C_SAT_TAU]
+    sat_extra = coeffs[C_SAT_GAIN] - 1.0
 
     q0, q1, q2, q3 = state[0], state[1], state[2], state[3]
     sx, sy, sz = state[S_ACC_LP], state[S_ACC_LP + 1], state[S_ACC_LP + 2]
@@ -256,6 +266,9 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
     fix, fiy, fiz = state[S_ACC_IN], state[S_ACC_IN + 1], state[S_ACC_IN + 2]
     acc_in_init = state[S_ACC_IN_INIT] > 0.5
     mstate = state[S_MAG_REF_NORM:S_MAG_REF_NORM + M_SIZE].copy()
+    stance_t = state[S_STANCE_T]
+    sat_pending = state[S_SAT_PENDING] > 0.5
+    sat_stance = state[S_SAT_STANCE] > 0.5
     qtmp = np.empty(4)
 
     for i in range(dt.shape[0]):
@@ -346,6 +359,34 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
                 rest_t = 0.0
             gx, gy, gz = gx - bx, gy - by, gz - bz
 
+        # --- Extension 4: a saturated gyro under-reports the rotation, so the estimate leaves
+        # the clipped span tilted, and the inertial low pass (extension 2) still holds
+        # gravity in the frame the clipped rates corrupted: it reports "level" for seconds.
+        # At the next stance (low rate, |a| ≈ g: the accelerometer is gravity alone) both
+        # low passes shorten to sat_tau and the accelerometer's proportional weight grows,
+        # until the stance ends; the PI integral does not see the boost (not a gyro bias).
+        if sat_on:
+            if not gyr_ok[i] and g_finite:
+                sat_pending = True
+            still = False
+            if gyr_ok[i] and a_ok:
+                an_s = math.sqrt(acc[i, 0] ** 2 + acc[i, 1] ** 2 + acc[i, 2] ** 2)
+                still = gx * gx + gy * gy + gz * gz < stance_gyr2 and \
+                    abs(an_s - GRAVITY_M_S2) < stance_acc
+            if still:
+                stance_t += h
+                if stance_t >= stance_min_t and sat_pending:
+                    sat_stance = True
+                    sat_pending = False
+            else:
+                stance_t = 0.0
+                sat_stance = False
+        boost = sat_on and sat_stance
+        tau_i = min(tau, sat_tau) if boost else tau
+        kx = 0.0
+        ky = 0.0
+        kz = 0.0
+
         # The corrections compare sample i's measurements with the orientation the gyro
         # predicts for sample i (not the previous one, which would lag by one sample).
         p0, p1, p2, p3 = _rotate_by(q0, q1, q2, q3, gx * h, gy * h, gz * h, exact)
@@ -385,7 +426,8 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
                 fy = r10 * ax + r11 * ay + r12 * az
                 fz = vx * ax + vy * ay + vz * az
                 if acc_in_init:
-                    wi = math.exp(-h / acc_in_tau)
+                    t_in = min(acc_in_tau, sat_tau) if boost else acc_in_tau
+                    wi = math.exp(-h / t_in) if t_in > 0.0 else 0.0
                     fix = wi * fix + (1.0 - wi) * fx
                     fiy = wi * fiy + (1.0 - wi) * fy
                     fiz = wi * fiz + (1.0 - wi) * fz
@@ -393,7 +435,7 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
                     fix, fiy, fiz = fx, fy, fz
                     acc_in_init = True
                 fn = math.sqrt(fix * fix + fiy * fiy + fiz * fiz)
-                wx = math.exp(-h / tau) if tau > 0.0 else 0.0
+                wx = math.exp(-h / tau_i) if tau_i > 0.0 else 0.0
                 # earth-axes correction (f̄/|f̄|) × up
                 sx = wx * sx + (1.0 - wx) * (fiy / fn)
                 sy = wx * sy - (1.0 - wx) * (fix / fn)
@@ -407,7 +449,7 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
                 cx = ay * vz - az * vy
                 cy = az * vx - ax * vz
                 cz = ax * vy - ay * vx
-                wx = math.exp(-h / tau) if tau > 0.0 else 0.0
+                wx = math.exp(-h / tau_i) if tau_i > 0.0 else 0.0
                 sx = wx * sx + (1.0 - wx) * (r00 * cx + r01 * cy + r02 * cz)
                 sy = wx * sy + (1.0 - wx) * (r10 * cx + r11 * cy + r12 * cz)
                 sz = wx * sz + (1.0 - wx) * (vx * cx + vy * cy + vz * cz)
@@ -415,6 +457,11 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
                 ey += w_acc * (r01 * sx + r11 * sy + vy * sz)
                 ez += w_acc * (r02 * sx + r12 * sy + vz * sz)
                 flags |= F_ACC_USED
+            if boost and flags & F_ACC_USED:
+                # extension 4: the extra accelerometer weight (proportional path only)
+                kx = sat_extra * w_acc * (r00 * sx + r10 * sy + vx * sz)
+                ky = sat_extra * w_acc * (r01 * sx + r11 * sy + vy * sz)
+                kz = sat_extra * w_acc * (r02 * sx + r12 * sy + vz * sz)
 
         # --- Eq. 3: magnetometer correction against a dip-free reference direction
         mag_age += h
@@ -461,18 +508,21 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
             ix = min(max(ix + ex * h, -i_max), i_max)
             iy = min(max(iy + ey * h, -i_max), i_max)
             iz = min(max(iz + ez * h, -i_max), i_max)
+        px, py, pz = ex, ey, ez  # the proportional path: σ_λ plus extension 4's boost
+        if boost:
+            px, py, pz = ex + kx, ey + ky, ez + kz
         if acc_in and acc_in_init:
             # the proportional correction turns the estimate's earth axes by δ = DCM·K_p·e·Δt;
             # turning the filtered force with them keeps its frame gyro-only (almost inertial)
-            cx, cy, cz = kp * ex * h, kp * ey * h, kp * ez * h
+            cx, cy, cz = kp * px * h, kp * py * h, kp * pz * h
             dx = r00 * cx + r01 * cy + r02 * cz
             dy = r10 * cx + r11 * cy + r12 * cz
             dz = vx * cx + vy * cy + vz * cz
             fix, fiy, fiz = (fix + dy * fiz - dz * fiy, fiy + dz * fix - dx * fiz,
                              fiz + dx * fiy - dy * fix)
-        ax_ = (gx + kp * ex + ki * ix) * h  # angular displacement σ = [α, φ, θ]
-        ay_ = (gy + kp * ey + ki * iy) * h
-        az_ = (gz + kp * ez + ki * iz) * h
+        ax_ = (gx + kp * px + ki * ix) * h  # angular displacement σ = [α, φ, θ]
+        ay_ = (gy + kp * py + ki * iy) * h
+        az_ = (gz + kp * pz + ki * iz) * h
 
         # --- Eq. 7: quaternion update q ⊗ [0, σ], normalised
         q0, q1, q2, q3 = _rotate_by(q0, q1, q2, q3, ax_, ay_, az_, exact)
@@ -502,6 +552,10 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
         state[S_ACC_IN_INIT] = 1.0 if acc_in_init else 0.0
     if mag_rej:
         state[S_MAG_REF_NORM:S_MAG_REF_NORM + M_SIZE] = mstate
+    if sat_on:
+        state[S_STANCE_T] = stance_t
+        state[S_SAT_PENDING] = 1.0 if sat_pending else 0.0
+        state[S_SAT_STANCE] = 1.0 if sat_stance else 0.0
 
 
 def new_state(initial_orientation: np.ndarray | None = None) -> np.ndarray:

@@ -37,7 +37,9 @@ _EXTENSION_FIELDS = (
     "rest_bias_window_s",
     "acc_inertial_time_constant_s", "acc_gate_m_s2", "mag_norm_tolerance",
     "mag_dip_tolerance_deg", "mag_reference_time_constant_s", "mag_min_undisturbed_s",
-    "mag_max_rejection_s", "mag_new_field_s", "mag_new_field_min_gyr_rad_s")
+    "mag_max_rejection_s", "mag_new_field_s", "mag_new_field_min_gyr_rad_s",
+    "sat_stance_min_duration_s", "sat_stance_gyr_threshold_rad_s",
+    "sat_stance_acc_tolerance_m_s2", "sat_time_constant_s", "sat_acc_gain")
 
 #: The extended preset's values, per extension (chosen on BROAD's tuning half, odd trials;
 #: see :meth:`FilterSettings.extended`). Each group alone is that extension on its own.
@@ -46,11 +48,16 @@ _EXTENSION_FIELDS = (
 #: preset re-tunes these with everything on (``EXTENDED_BASE_VALUES``). The rest group's
 #: ``rest_bias_window_s`` (10 s) was set by reasoning, not by a sweep: longer than any short
 #: rest, short against gyro-bias drift; BROAD's tuning half is unchanged by it (2.11° vs 2.10°).
+#: The sat group (extension 4) was chosen on the synthetic walk's paper_hardware profile,
+#: seeds 3–7 (0–2 held out): a flat optimum over hold 0.03–0.1 s, low pass 0.01–0.1 s and
+#: gain 4–16; its other fields keep their defaults (0.2 rad/s, 0.5 m/s², 0.03 s, 8×). It acts
+#: only after flagged gyro saturation, so BROAD and the clean profile are unchanged by it.
 EXTENSION_VALUES: dict[str, dict[str, float]] = {
     "rest": {"rest_min_duration_s": 0.5, "rest_bias_time_constant_s": 0.5,
              "rest_bias_window_s": 10.0},
     "acc": {"acc_inertial_time_constant_s": 3.0, "acc_weight": 5.0, "acc_time_constant_s": 1.0},
     "mag": {"mag_norm_tolerance": 0.1},
+    "sat": {"sat_stance_min_duration_s": 0.05},
 }
 #: What the extended preset changes of the paper's own fields beside the three extensions,
 #: re-tuned with all three on (BROAD tuning half; see :meth:`FilterSettings.extended`):
@@ -109,7 +116,7 @@ class FilterSettings:
             from the recording.
 
     Extensions beyond the paper (issue 7; each off by default, the plain paper form; the
-    first field of each group switches it, 0 = off; :meth:`extended` turns all three on):
+    first field of each group switches it, 0 = off; :meth:`extended` turns all four on):
 
     1. Rest detection and gyro-bias estimation during the whole recording:
         rest_min_duration_s: the rest conditions must hold this long (s) before the bias
@@ -158,6 +165,23 @@ class FilterSettings:
             accepted as the new reference (another room). 0 = never. Default 20.
         mag_new_field_min_gyr_rad_s: ... only time spent turning faster than this counts
             (rad/s), so a field is judged over several directions. Default 0.35 (20 °/s).
+    4. Recovery from gyro saturation (samples flagged invalid but finite, e.g. the MPU-6050
+       clipping at ±250 °/s in a swing): the clipped rates under-report the rotation, so the
+       estimate leaves the span tilted, and extension 2's low pass still holds gravity in the
+       corrupted frame (it reports "level" for seconds). At the next stance after saturation
+       — rate and specific force still, where the accelerometer measures gravity alone — the
+       inclination is re-learnt fast, until the stance ends:
+        sat_stance_min_duration_s: the stance conditions must hold this long (s) first.
+            0 disables the extension (default). Extended preset: 0.05.
+        sat_stance_gyr_threshold_rad_s: largest bias-corrected rate |ω| at stance (rad/s).
+            Default 0.2 (11 °/s).
+        sat_stance_acc_tolerance_m_s2: largest deviation of |a| from 1 g at stance (m/s²).
+            Default 0.5.
+        sat_time_constant_s: during such a stance Eq. 4's low pass and extension 2's
+            inertial low pass run with at most this time constant (s), so the old,
+            corrupted memory gives way to the still accelerometer. Default 0.03.
+        sat_acc_gain: ... and the accelerometer's proportional weight is multiplied by this
+            (the PI integral does not see the extra part: it is no gyro bias). Default 8.
     """
 
     acc_time_constant_s: float = 8.0
@@ -187,6 +211,11 @@ class FilterSettings:
     mag_max_rejection_s: float = 60.0
     mag_new_field_s: float = 20.0
     mag_new_field_min_gyr_rad_s: float = 0.35
+    sat_stance_min_duration_s: float = 0.0
+    sat_stance_gyr_threshold_rad_s: float = 0.2
+    sat_stance_acc_tolerance_m_s2: float = 0.5
+    sat_time_constant_s: float = 0.03
+    sat_acc_gain: float = 8.0
 
     def __post_init__(self) -> None:
         for name in ("acc_time_constant_s", "acc_weight", "mag_weight", "kp_per_s",
@@ -206,7 +235,7 @@ class FilterSettings:
 
     @classmethod
     def extended(cls, **overrides: Any) -> FilterSettings:
-        """All three extensions on at the values chosen on BROAD's tuning half, with the
+        """All four extensions on at the values chosen on BROAD's tuning half, with the
         paper's gains, Eq. 7 update and gyro-sample rule re-tuned beside them
         (``EXTENDED_VALUES`` = the groups of ``EXTENSION_VALUES`` + ``EXTENDED_BASE_VALUES``);
         ``overrides`` replace any field."""
@@ -214,8 +243,8 @@ class FilterSettings:
 
     @classmethod
     def with_extension(cls, name: str, **overrides: Any) -> FilterSettings:
-        """The plain form with one extension on (``"rest"``, ``"acc"`` or ``"mag"``) at the
-        extended preset's values."""
+        """The plain form with one extension on (``"rest"``, ``"acc"``, ``"mag"`` or
+        ``"sat"``) at the extended preset's values."""
         if name not in EXTENSION_VALUES:
             raise ValueError(f"extension must be one of {sorted(EXTENSION_VALUES)}, got {name!r}")
         return cls(**{**EXTENSION_VALUES[name], **overrides})
@@ -266,4 +295,9 @@ class FilterSettings:
             self.mag_new_field_s,
             self.mag_new_field_min_gyr_rad_s,
             self.rest_bias_window_s,
+            self.sat_stance_min_duration_s,
+            self.sat_stance_gyr_threshold_rad_s,
+            self.sat_stance_acc_tolerance_m_s2,
+            self.sat_time_constant_s,
+            self.sat_acc_gain,
         ], dtype=np.float64)

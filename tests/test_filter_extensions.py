@@ -1,5 +1,6 @@
 """The stage-1 extensions beyond the paper (issue 7): rest-time gyro bias, the accelerometer in
-the almost-inertial frame, magnetic disturbance rejection. Each has a case that fails without it;
+the almost-inertial frame, magnetic disturbance rejection, recovery from gyro saturation. Each
+has a case that fails without it;
 the plain paper form (the defaults) is bit-identical to the filter before the extensions."""
 
 from __future__ import annotations
@@ -139,7 +140,8 @@ def test_extended_preset_retunes_the_base_but_single_extensions_do_not() -> None
 
 @pytest.mark.parametrize("field", ["rest_min_duration_s", "acc_inertial_time_constant_s",
                                    "mag_norm_tolerance", "mag_dip_tolerance_deg",
-                                   "mag_new_field_s", "acc_gate_m_s2"])
+                                   "mag_new_field_s", "acc_gate_m_s2",
+                                   "sat_stance_min_duration_s", "sat_acc_gain"])
 def test_extension_fields_are_validated(field: str) -> None:
     with pytest.raises(ValueError, match=field):
         FilterSettings(**{field: -1.0})
@@ -178,6 +180,16 @@ def test_version_1_state_is_still_accepted() -> None:
     assert FilterState.from_dict(st.to_dict()).vector.tolist() == st.vector.tolist()
     with pytest.raises(ValueError):
         FilterState.from_dict({"version": 2, "vector": v1["vector"]})
+
+
+def test_version_2_state_is_still_accepted() -> None:
+    v2 = np.zeros(kernel.S_STANCE_T)
+    v2[0], v2[kernel.S_INIT], v2[kernel.S_BIAS] = 1.0, 1.0, 0.01
+    st = FilterState.from_dict({"version": 2, "vector": v2.tolist()})
+    assert st.vector.shape == (kernel.STATE_SIZE,) and st.initialised
+    assert st.gyro_bias_rad_s[0] == 0.01 and not np.any(st.vector[kernel.S_STANCE_T:])
+    with pytest.raises(ValueError):
+        FilterState.from_dict({"version": 3, "vector": v2.tolist()})
 
 
 # -------------------------------------------------------------- 1. rest-time gyro bias
@@ -413,3 +425,81 @@ def test_a_steel_object_by_the_right_shank_leaves_the_knee_within_2_deg() -> Non
     assert plain[2] > 4.0, f"the disturbance should turn the plain knee: {plain}"
     assert np.all(extended < 2.0), f"extended knee RMSE {extended} (plain {plain})"
     assert plain_share is None and share is not None and share > 0.2
+
+
+# --------------------------------------------------------- 4. recovery from gyro saturation
+
+def clipped_strides(n_strides: int = 6, peak_dps: float = 400.0) -> dict[str, np.ndarray]:
+    """A foot-like pitch: 2 s still, strides of a fast forward lobe (clipped at ±250 °/s, as
+    the MPU-6050's, and flagged) and a slower backward one of the same area (the net rotation
+    is zero), each followed by a 0.45 s stance, then 4 s still. Horizontal linear accelerations
+    of ±6 m/s² in the swings."""
+    h = 1.0 / RATE
+
+    def lobe(m: int, peak: float) -> np.ndarray:
+        return peak * np.sin(np.pi * (np.arange(m) + 0.5) / m)
+
+    fwd = lobe(40, np.radians(peak_dps))
+    back = lobe(90, -np.radians(peak_dps) * 40 / 90)
+    stride = np.concatenate([fwd, back, np.zeros(90)])
+    w_x = np.concatenate([np.zeros(int(2 * RATE)), np.tile(stride, n_strides),
+                          np.zeros(int(4 * RATE))])
+    n = w_x.size
+    theta = np.cumsum(w_x) * h
+    q_true = quat_from_rotvec(np.column_stack([theta, np.zeros(n), np.zeros(n)]))
+    lin = np.zeros((n, 3))
+    swing = w_x != 0.0
+    lin[swing, 1] = 6.0 * np.sin(2 * np.pi * 3.0 * np.arange(n)[swing] * h)
+    acc = rotate(quat_conjugate(q_true), lin + [0.0, 0.0, 9.81])  # noqa: RUF005 (numpy broadcasting)
+    full_scale = np.radians(250.0)
+    gyr = np.column_stack([np.clip(w_x, -full_scale, full_scale), np.zeros(n), np.zeros(n)])
+    return {"gyr": gyr, "acc": acc, "mag": rotate(quat_conjugate(q_true), FIELD),
+            "dt": _dt(n), "gyr_ok": np.abs(w_x) <= full_scale, "q_true": q_true,
+            "rest_start": np.array(n - int(4 * RATE))}
+
+
+def test_inclination_recovers_at_the_stance_after_saturation() -> None:
+    """Without extension 4 the clipped forward lobes tilt the estimate stride after stride and
+    the inertial low pass keeps it tilted into the final rest; with it, each stance re-learns
+    the inclination: within 1° by the end of every stance and 1 s into the final rest."""
+    d = clipped_strides()
+    i0 = int(d["rest_start"])
+    stance_ends = i0 - 1 - 220 * np.arange(6)
+    err = {}
+    for on in (False, True):
+        s = FilterSettings.extended(sat_stance_min_duration_s=0.05 if on else 0.0)
+        q = DoubleStageFilter(s, initial_orientation=[1, 0, 0, 0]).update(
+            d["gyr"], d["acc"], d["mag"], d["dt"], gyr_valid=d["gyr_ok"])
+        err[on] = tilt_deg(q, d["q_true"])
+    assert np.max(err[True][stance_ends]) < 1.0 and np.max(err[True][i0 + 200:]) < 1.0
+    assert err[False][i0 + 200] > 10.0
+
+
+def test_saturation_recovery_changes_nothing_without_flagged_saturation() -> None:
+    """The extension acts only after a finite gyro sample flagged invalid: unflagged data (the
+    clean profile, BROAD) give bit-identical output with and without it."""
+    d = clipped_strides()
+    qs = [DoubleStageFilter(FilterSettings.extended(sat_stance_min_duration_s=m),
+                            initial_orientation=[1, 0, 0, 0]).update(
+        d["gyr"], d["acc"], d["mag"], d["dt"]) for m in (0.0, 0.05)]
+    np.testing.assert_array_equal(qs[0], qs[1])
+
+
+def test_saturation_recovery_chunked_run_is_bit_identical() -> None:
+    d = clipped_strides(n_strides=3)
+    s = FilterSettings.extended()
+    assert s.sat_stance_min_duration_s > 0.0
+    whole = DoubleStageFilter(s, initial_orientation=[1, 0, 0, 0])
+    q_all = whole.update(d["gyr"], d["acc"], d["mag"], d["dt"], gyr_valid=d["gyr_ok"])
+    # cuts inside a swing's clipped span, at a stance's start and in the middle of one
+    cuts = [0, 405, 545, 560, 600, 800, d["dt"].size]
+    state = DoubleStageFilter(s, initial_orientation=[1, 0, 0, 0]).state
+    parts = []
+    for a, b in itertools.pairwise(cuts):
+        f = DoubleStageFilter(s)
+        f.restore(FilterState.from_dict(state.to_dict()))
+        parts.append(f.update(d["gyr"][a:b], d["acc"][a:b], d["mag"][a:b], d["dt"][a:b],
+                              gyr_valid=d["gyr_ok"][a:b]))
+        state = f.state
+    np.testing.assert_array_equal(np.concatenate(parts), q_all)
+    np.testing.assert_array_equal(state.vector, whole.state.vector)
