@@ -35,7 +35,7 @@ from fusion.chain import (
 from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
-from fusion.hinge_heading import constraint_knee_angles
+from fusion.hinge_heading import constraint_knee_angles, hinge_heading_deviation_deg
 from fusion.joint_axis import constraint_knee_flexion
 from fusion.recording import ModuleSignals, Recording
 from fusion.rest import detect_still
@@ -64,6 +64,11 @@ class QualityFlags:
     #: reference: the heading was held by the gyro); None when the filter does not judge
     #: (the plain paper form) or the module has no magnetometer
     magnetic_disturbance_share: float | None = None
+    #: shank modules only: how far (deg, 95th percentile of |δ|) the 9-axis heading of the
+    #: shank relative to the thigh strays from the knee hinge's
+    #: (:func:`fusion.hinge_heading.hinge_heading_offset`): a field turned at either module
+    #: shows here even when its strength and dip did not change; None without the hinge
+    hinge_heading_deviation_deg: float | None = None
 
     def to_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
@@ -228,14 +233,17 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         joint_agr, joint_pts = _joint_agreement(angles, ref_angles, strides)
     constraint: dict[str, FloatArray] = {}
     constraint_3d: dict[str, FloatArray] = {}
+    deviation: dict[str, float] = {}
     if constraint_knees and _shares_time_base(recording):
         knees = constraint_knee_flexion(recording, still=_common_still(estimates))
         constraint = {k: v.flexion_deg for k, v in knees.items()}
         if alignment is not None and knees and first.n_samples > 1:
             rate_hz = float(1.0 / np.median(np.diff(first.time_s)))
-            constraint_3d, _ = constraint_knee_angles(
+            constraint_3d, headings = constraint_knee_angles(
                 quats, alignment, {k: (v.axes.j1, v.axes.j2) for k, v in knees.items()},
                 rate_hz)
+            for knee, hh in headings.items():
+                deviation[knee.replace("knee", "shank")] = hinge_heading_deviation_deg(hh)
     ref_agr = {seg: replace(compare_orientations(ours_cmp[seg], refs_cmp[seg], strides=strides),
                             heading_offset_deg=offset)
                for seg, offset in offsets.items()}
@@ -245,7 +253,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         sensor_quat=quats,
         euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in ours_cmp.items()},
         trajectories={seg: trajectory_points(q) for seg, q in quats.items()},
-        quality={seg: _quality(recording.modules[seg], e, settings.mag_norm_tolerance > 0)
+        quality={seg: replace(_quality(recording.modules[seg], e, settings.mag_norm_tolerance > 0),
+                              hinge_heading_deviation_deg=deviation.get(seg))
                  for seg, e in estimates.items()},
         alignment=alignment,
         segment_quat=segs,

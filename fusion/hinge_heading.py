@@ -51,9 +51,11 @@ from fusion.rotations import FloatArray, quat_about_z, quat_multiply, wrap_angle
 
 __all__ = [
     "DEFAULT_WINDOW_S",
+    "DEVIATION_FLAG_DEG",
     "HingeHeading",
     "apply_heading_offset",
     "constraint_knee_angles",
+    "hinge_heading_deviation_deg",
     "hinge_heading_offset",
 ]
 
@@ -66,6 +68,11 @@ DEFAULT_OUTLIER_DEG: Final = 20.0
 #: A window whose mean weight (product of the axes' horizontal lengths) is below this has
 #: too little heading information: its δ is interpolated from its neighbours.
 DEFAULT_MIN_WEIGHT: Final = 0.1
+
+#: A knee whose :func:`hinge_heading_deviation_deg` exceeds this (deg) is flagged on the
+#: page: 3.5× the undisturbed clean walk's worst (1.4°), below a 12 µT field's (6–8°). On
+#: the paper-hardware profile saturated swings alone reach 4–7°, and are flagged too.
+DEVIATION_FLAG_DEG: Final = 5.0
 
 _KNEES: Final = (("left_knee", "left_thigh", "left_shank"),
                  ("right_knee", "right_thigh", "right_shank"))
@@ -171,6 +178,15 @@ def hinge_heading_offset(q_proximal: ArrayLike, q_distal: ArrayLike, j1: ArrayLi
                         weight=np.asarray(weight, dtype=np.float64),
                         still_offset_rad=float(wrap_angle(still_offset)),
                         interpolated_share=float(1.0 - np.mean(ok)))
+
+
+def hinge_heading_deviation_deg(heading: HingeHeading) -> float:
+    """How far the distal heading strayed from the hinge's: the 95th percentile of |δ| (deg).
+
+    On the synthetic clean walk it stays ≤ 1.4° undisturbed (seeds 0–3; the knee's own
+    rotation and the axes' misfit) and reaches 6–15° with a 12–30 µT field at the shank;
+    :data:`DEVIATION_FLAG_DEG` is where the dashboard says so."""
+    return float(np.percentile(np.abs(np.degrees(heading.offset_rad)), 95))
 
 
 def apply_heading_offset(q: ArrayLike, offset_rad: ArrayLike) -> FloatArray:

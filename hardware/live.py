@@ -216,6 +216,10 @@ class LiveFusion:
                 disturbed.append(seg)
         if self._alignment is None:
             self._align_when_still(frames, sensor)
+            if self._alignment is not None:
+                # aligned on this rest, with fresh filters started from it: their pose, not
+                # the moving start's (unconverged) one seen through the new alignment
+                sensor = {seg: f.state.orientation for seg, f in self._filters.items()}
         segs = segment_orientations(sensor, self._alignment) if self._alignment else {}
         angles = joint_angles(segs) if segs else {}
         self._state = LiveState(t_last, sensor, segs, angles, True, tuple(disturbed))

@@ -165,14 +165,15 @@ class ServerProcess:
         self.stop()
 
 
-def synthetic_capture(seed: int) -> bytes:
-    """A raw capture of the synthetic clean walk ``seed``, as the suit's firmware sends it
-    (AT mode): an upload that analyses like a real one."""
+def synthetic_capture(seed: int, mag_disturbance: Any = None) -> bytes:
+    """A raw capture of the synthetic clean walk ``seed`` (with a ``fusion.synthetic.
+    MagDisturbance`` if given), as the suit's firmware sends it (AT mode): an upload that
+    analyses like a real one."""
     from fusion import synthetic
     from hardware.device import default_config, device_stream
     from hardware.protocol import encode_frame
 
-    rec = synthetic.walk(seed=seed, profile="clean").recording
+    rec = synthetic.walk(seed=seed, profile="clean", mag_disturbance=mag_disturbance).recording
     return b"".join(encode_frame(f) for f in device_stream(rec, default_config("at"),
                                                              loop=False))
 

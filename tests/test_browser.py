@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import shutil
 import time
 from collections.abc import Iterator
@@ -27,7 +28,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from _server import ServerProcess, wait_ready
+from _server import ServerProcess, synthetic_capture, wait_ready
 from conftest import in_ci
 
 from fusion import synthetic
@@ -266,6 +267,7 @@ def test_session_view_plots_have_data_and_the_3d_model_follows_the_scrubber(
     assert not hinge3d["left_hip"] and not hinge3d["right_ankle"]
     # the extended filter judged every module's field: the header says so
     expect(page.locator("#quality-summary")).to_contain_text("magnetic field: undisturbed")
+    expect(page.locator("#quality-summary")).to_contain_text("knee heading: agrees with the hinge")
     frame = page.frame_locator("#viewer-frame")
     expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
     page.wait_for_timeout(2000)  # the scene replays, the first pose arrives
@@ -637,3 +639,40 @@ def test_the_live_view_says_which_module_is_magnetically_disturbed(
     finally:
         context.close()
         emu.stop()
+
+
+def test_a_field_turned_at_the_shank_is_flagged_by_the_knee_hinge(
+        browser: Browser, tmp_path: Path, shots: Path) -> None:
+    """An upload of the walk with the lab's 12 µT field at the right shank — a field that
+    turns without changing its strength or dip, so the magnetic flag stays clean — is flagged
+    by the hinge check in the header (the suit's modules calibrated, as in the clinic)."""
+    from fusion import synthetic
+    from fusion.synthetic import MagDisturbance
+
+    context = browser.new_context(viewport={"width": 1366, "height": 768})
+    page = context.new_page()
+    try:
+        with ServerProcess(tmp_path / "data") as srv:
+            with srv.client() as c:
+                for module, rec in synthetic.suit_calibrations(0, "clean").items():
+                    c.put(f"/api/modules/{module}/calibration",
+                          json=rec.to_dict()).raise_for_status()
+                made = c.post("/api/subjects", json={"code": "HINGE-1", "height_m": None})
+                assert made.status_code == 201, made.text
+                capture = synthetic_capture(0, MagDisturbance(module="M6"))
+                r = c.post("/api/sessions", data={"subject_code": "HINGE-1"},
+                           files=[("file", ("hinge.cap", io.BytesIO(capture)))])
+                assert r.status_code == 202, r.text
+                sid = str(r.json()["id"])
+                assert wait_ready(c, sid)["state"] == "ready"
+            sign_in(context, *as_admin(srv))
+            page.goto(f"{srv.url}/#/session/{sid}")
+            _wait_points(page, ".joint-plot", 6)
+            summary = page.locator("#quality-summary")
+            expect(summary).to_contain_text("magnetic field: undisturbed")
+            expect(summary).to_contain_text(
+                re.compile(r"knee heading vs hinge: Right shank \d+°"))
+            expect(summary).not_to_contain_text("Left shank")
+            _shot(page, shots, "hinge-flag")
+    finally:
+        context.close()

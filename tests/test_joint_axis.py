@@ -349,3 +349,21 @@ def test_constraint_knee_angles_field_is_optional() -> None:
     assert set(an.constraint_knee_angles_deg) == {"left_knee", "right_knee"}
     for v in an.constraint_knee_angles_deg.values():
         assert v.shape == (w.time_s.size, 3)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_turned_shank_field_is_flagged_by_the_hinge(seed: int) -> None:
+    """The 12 µT field at the right shank only turns the field (no norm/dip test sees it);
+    the hinge does: the right shank's heading deviation exceeds the page's flag, the left
+    shank's and both undisturbed ones stay under it (measured ≤ 1.4° vs 6–8°)."""
+    from fusion.hinge_heading import DEVIATION_FLAG_DEG
+
+    disturbed = extended_analysis(seed, disturbed=True).quality
+    clean = extended_analysis(seed).quality
+    assert disturbed["right_shank"].hinge_heading_deviation_deg is not None
+    assert disturbed["right_shank"].hinge_heading_deviation_deg > DEVIATION_FLAG_DEG
+    assert disturbed["right_shank"].magnetic_disturbance_share == 0.0  # invisible to norm/dip
+    for q in (disturbed["left_shank"], clean["left_shank"], clean["right_shank"]):
+        assert q.hinge_heading_deviation_deg is not None
+        assert q.hinge_heading_deviation_deg < 0.5 * DEVIATION_FLAG_DEG, q
+    assert disturbed["right_thigh"].hinge_heading_deviation_deg is None  # shanks carry it

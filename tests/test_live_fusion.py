@@ -207,6 +207,9 @@ def test_a_capture_started_mid_walk_aligns_at_the_next_stand() -> None:
     idx = sample_index(np.array(times))
     truth = walk().truth.joint_angles_deg["right_knee"][idx]
     assert np.all(np.sqrt(np.mean((np.array(angles) - truth) ** 2, axis=0)) < 1.5)
+    # the very first angles already come from the fresh filters: no one-sample spike of the
+    # moving start's orientations seen through the new alignment (was 20–70° on the page)
+    assert np.abs(np.array(angles[0]) - truth[0]).max() < 2.0, angles[0]
 
 
 def test_the_live_view_runs_the_configured_form_and_holds_a_disturbed_shank() -> None:

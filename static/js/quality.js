@@ -3,6 +3,11 @@ import { h } from "./dom.js";
 import { SEGMENTS, label } from "./conventions.js";
 
 const pct = (x) => `${(100 * x).toFixed(1)} %`;
+//: fusion.hinge_heading.DEVIATION_FLAG_DEG: a shank whose 9-axis heading relative to the thigh
+//: strays further than this from the knee hinge's is flagged (undisturbed walk: ≤ 1.4°)
+const HINGE_FLAG_DEG = 5;
+const hingeOff = (q) => typeof q.hinge_heading_deviation_deg === "number"
+  && q.hinge_heading_deviation_deg > HINGE_FLAG_DEG;
 
 /** Problems of one segment's module as sentences; [] when clean. */
 export function segmentIssues(q) {
@@ -19,6 +24,10 @@ export function segmentIssues(q) {
   if (q.magnetic_disturbance_share > 0.01) {
     out.push(`magnetic field disturbed ${pct(q.magnetic_disturbance_share)} of the time `
       + "(steel or a magnet nearby: the heading was held by the gyroscope meanwhile)");
+  }
+  if (hingeOff(q)) {
+    out.push(`heading off the knee hinge's by up to ${q.hinge_heading_deviation_deg.toFixed(1)}° `
+      + "(a field turned at the thigh or shank: the green knee angles do not use it)");
   }
   return out;
 }
@@ -47,6 +56,16 @@ export function qualitySummary(quality) {
   disturbed.length ? "the field's strength or dip left its reference there: the heading "
     + "(and so joint rotation angles) rests on the gyroscope for that time"
     : "field strength and dip stayed at their reference on every module")] : [];
+  const shanks = segs.filter((s) => typeof quality[s].hinge_heading_deviation_deg === "number");
+  const turned = shanks.filter((s) => hingeOff(quality[s]));
+  const hinge = shanks.length ? [flag(turned.length === 0, turned.length
+    ? `knee heading vs hinge: ${turned.map((s) => `${label(s)} ${quality[s]
+      .hinge_heading_deviation_deg.toFixed(0)}°`).join(", ")}` : "knee heading: agrees with the hinge",
+  `the shank's 9-axis heading relative to the thigh, against the knee hinge's (95th percentile; `
+    + `flagged above ${HINGE_FLAG_DEG}°): a field turned at either module shows here even when `
+    + "its strength and dip stayed put. Where flagged, read the green knee angles (heading from "
+    + "the hinge) rather than the 9-axis rotation and adduction; the ankle below that shank "
+    + "shares its heading, so its rotation is suspect too")] : [];
   return [
     flag(dropped === 0, `dropped frames: ${dropped}`),
     flag(invalid.length === 0, invalid.length ? `invalid samples: ${invalid.map(label).join(", ")}`
@@ -55,5 +74,6 @@ export function qualitySummary(quality) {
     flag(still.length === segs.length, `still period: ${still.length}/${segs.length} modules`,
       segs.filter((s) => !quality[s].still_period_found).map(label).join(", ") || "found on all"),
     ...magnetic,
+    ...hinge,
   ];
 }
