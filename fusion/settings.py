@@ -48,12 +48,15 @@ _EXTENSION_FIELDS = (
 #: preset re-tunes these with everything on (``EXTENDED_BASE_VALUES``). The rest group's
 #: ``rest_bias_window_s`` (10 s) was set by reasoning, not by a sweep: longer than any short
 #: rest, short against gyro-bias drift; BROAD's tuning half is unchanged by it (2.11° vs 2.10°).
+#: ``rest_min_duration_s`` is 1.5 s (VQF's published default): the tuning half cannot tell
+#: 0.5–2 s apart (2.113–2.114°), but a hand-held half-second "rest" still turning at 1–2 °/s
+#: taught a wrong bias (Xsens MTw recordings: mean agreement 2.27° → 1.92° with 1.5 s).
 #: The sat group (extension 4) was chosen on the synthetic walk's paper_hardware profile,
 #: seeds 3–7 (0–2 held out): a flat optimum over hold 0.03–0.1 s, low pass 0.01–0.1 s and
 #: gain 4–16; its other fields keep their defaults (0.2 rad/s, 0.5 m/s², 0.03 s, 8×). It acts
 #: only after flagged gyro saturation, so BROAD and the clean profile are unchanged by it.
 EXTENSION_VALUES: dict[str, dict[str, float]] = {
-    "rest": {"rest_min_duration_s": 0.5, "rest_bias_time_constant_s": 0.5,
+    "rest": {"rest_min_duration_s": 1.5, "rest_bias_time_constant_s": 0.5,
              "rest_bias_window_s": 10.0},
     "acc": {"acc_inertial_time_constant_s": 3.0, "acc_weight": 5.0, "acc_time_constant_s": 1.0},
     "mag": {"mag_norm_tolerance": 0.1},
