@@ -27,15 +27,16 @@ def _demo(args: argparse.Namespace) -> int:
     rec = walk.recording
     calibrations = synthetic.suit_calibrations(args.seed, args.profile)
     t1 = time.perf_counter()
-    result = analyse_recording(rec, FilterSettings(), calibrations=calibrations,
+    settings = FilterSettings.extended() if args.filter == "extended" else FilterSettings()
+    result = analyse_recording(rec, settings, calibrations=calibrations,
                                strides=walk.stride_ranges())
     t_an = time.perf_counter() - t1
     n = rec.modules["pelvis"].n_samples
     rate = rec.config.sample_rate_hz or 0.0
     print(f"gaitdash demo — synthetic walk, profile '{args.profile}', seed {args.seed}: "
           f"7 modules × {n} samples at {rate:g} Hz ({n / max(rate, 1):.1f} s)")
-    print(f"each module calibrated from its figure-eight; analysed in {t_an * 1000:.0f} ms "
-          f"(kernel ready in {t_warm:.2f} s)\n")
+    print(f"each module calibrated from its figure-eight; stage 1: the {args.filter} form; "
+          f"analysed in {t_an * 1000:.0f} ms (kernel ready in {t_warm:.2f} s)\n")
     print("Stage 1 — orientation RMSE vs ground truth; agreement with the DMP per panel axis "
           "(paper Eq. 10, Figs. 5-6):\n  RMSE, bias [95 % limits of agreement], degrees")
     hdr = (f"{'segment':<12} {'truth°':>6}  {'DMP roll x':>24}  {'DMP pitch y':>24}  "
@@ -65,6 +66,12 @@ def _demo(args: argparse.Namespace) -> int:
             err = ang - walk.truth.joint_angles_deg[joint]
             rm = np.sqrt(np.nanmean(err**2, axis=0))
             print(f"{joint:<12} {rm[0]:6.2f} {rm[1]:6.2f} {rm[2]:6.2f}")
+        for knee, ang in result.constraint_knee_angles_deg.items():
+            err = ang - walk.truth.joint_angles_deg[knee]
+            rm = np.sqrt(np.nanmean(err**2, axis=0))
+            print(f"{knee + ' †':<12} {rm[0]:6.2f} {rm[1]:6.2f} {rm[2]:6.2f}")
+        if result.constraint_knee_angles_deg:
+            print("  †: the shank's heading from the knee hinge instead of the magnetometer")
     for note in result.notes:
         print(f"note: {note}")
     flags = result.quality["pelvis"]
@@ -207,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="analyse the built-in synthetic walk, print the table")
     demo.add_argument("--profile", default="clean", choices=["ideal", "clean", "paper_hardware"])
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--filter", default="extended", choices=["extended", "paper"],
+                      help="stage-1 form (default the extended one the dashboard uses)")
     demo.set_defaults(func=_demo)
     from fusion.conventions import MODULE_SEGMENTS
     from hardware.ports import EMULATOR_LINK_DEFAULT

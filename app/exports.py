@@ -65,11 +65,16 @@ class _Source:
     settings: Mapping[str, Any] | None = None
     frame: str | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: the knee methods beside the 9-axis one: flexion without a magnetometer (N,) and the
+    #: angles with the shank's heading from the hinge (N,3), per knee
+    hinge_flexion_deg: Mapping[str, FloatArray] = field(default_factory=dict)
+    hinge_heading_deg: Mapping[str, FloatArray] = field(default_factory=dict)
 
 
 def _from_analysis(a: Analysis) -> _Source:
     return _Source(np.asarray(a.time_s, dtype=np.float64), a.sensor_quat, a.euler_deg,
-                   a.joint_angles_deg, a.settings.to_dict(), a.agreement_frame, a.notes)
+                   a.joint_angles_deg, a.settings.to_dict(), a.agreement_frame, a.notes,
+                   a.constraint_knee_flexion_deg, a.constraint_knee_angles_deg)
 
 
 def _from_stored(s: StoredArrays, settings: Mapping[str, Any] | None) -> _Source:
@@ -78,7 +83,9 @@ def _from_stored(s: StoredArrays, settings: Mapping[str, Any] | None) -> _Source
     # The stored arrays do not say the frame; joint angles exist only for an aligned chain.
     return _Source(np.asarray(s.time_s, dtype=np.float64), g.get("sensor_quat", {}),
                    g.get("euler_deg", {}), joints, settings,
-                   "segment panels" if joints else "raw modules")
+                   "segment panels" if joints else "raw modules",
+                   hinge_flexion_deg=g.get("constraint_knee_flexion_deg", {}),
+                   hinge_heading_deg=g.get("constraint_knee_angles_deg", {}))
 
 
 def angles_csv(analysis: Analysis, *, session_id: str | int | None = None,
@@ -87,7 +94,9 @@ def angles_csv(analysis: Analysis, *, session_id: str | int | None = None,
 
     Columns: ``time_s``; per joint present, in the suit's order (left hip, knee, ankle, then
     right), ``{joint}_{flexion|dorsiflexion}_deg``, ``{joint}_{adduction|inversion}_deg``,
-    ``{joint}_internal_rotation_deg``; per segment present, ``{segment}_x_roll_deg``,
+    ``{joint}_internal_rotation_deg``; per knee with the hinge methods,
+    ``{knee}_flexion_no_magnetometer_deg`` and ``{knee}_{angle}_hinge_heading_deg``; per
+    segment present, ``{segment}_x_roll_deg``,
     ``{segment}_y_pitch_deg``, ``{segment}_z_yaw_deg``. The ``#`` lines carry ``session_id``
     and ``metadata`` when given (one ``# key: value`` line each), the stage-1 filter settings
     as JSON, the frame of the segment angles and the analysis notes — what a number in the
@@ -113,6 +122,16 @@ def _angles_csv(src: _Source, session_id: str | int | None,
         if j.name in src.joint_angles_deg:
             names += [f"{j.name}_{a}_deg" for a in JOINT_ANGLE_NAMES[j.kind]]
             blocks.append(np.asarray(src.joint_angles_deg[j.name], dtype=np.float64))
+    knees = [j for j in JOINTS if j.kind == "knee"]
+    for j in knees:
+        if j.name in src.hinge_flexion_deg:
+            names.append(f"{j.name}_flexion_no_magnetometer_deg")
+            blocks.append(np.asarray(src.hinge_flexion_deg[j.name], dtype=np.float64)
+                          .reshape(-1, 1))
+    for j in knees:
+        if j.name in src.hinge_heading_deg:
+            names += [f"{j.name}_{a}_hinge_heading_deg" for a in JOINT_ANGLE_NAMES[j.kind]]
+            blocks.append(np.asarray(src.hinge_heading_deg[j.name], dtype=np.float64))
     segments = [s for s in SEGMENTS if s in src.euler_deg]
     segments += [s for s in src.euler_deg if s not in SEGMENTS]
     for seg in segments:
@@ -134,6 +153,11 @@ def _angles_csv(src: _Source, session_id: str | int | None,
         "flexion (ankle dorsiflexion), adduction (ankle inversion), internal rotation",
         f"# segments: paper Eq. 10 Euler angles (roll x, pitch y, yaw z) in {frame}",
     ]
+    if src.hinge_flexion_deg or src.hinge_heading_deg:
+        head.append("# knees also by the hinge: *_flexion_no_magnetometer_deg from the thigh's and "
+                    "shank's gyros and accelerometers alone (Seel et al. 2014); "
+                    "*_hinge_heading_deg with the shank's heading relative to the thigh from "
+                    "the hinge instead of the magnetometer (after Laidig et al. 2017)")
     if src.settings is not None:
         head.append(f"# filter_settings: {json.dumps(dict(src.settings), sort_keys=True)}")
     head += [f"# note: {_one_line(n)}" for n in src.notes]

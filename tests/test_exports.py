@@ -164,6 +164,10 @@ def test_angles_csv_reads_back(walk_analysis: Analysis) -> None:
         angles_csv(a, session_id="S-17\nbad", metadata={"subject": "P03", "side": "both"}))
     expected = ["time_s"]
     expected += [f"{j.name}_{ang}_deg" for j in JOINTS for ang in JOINT_ANGLE_NAMES[j.kind]]
+    knees = ("left_knee", "right_knee")
+    expected += [f"{k}_flexion_no_magnetometer_deg" for k in knees]
+    expected += [f"{k}_{ang}_hinge_heading_deg" for k in knees
+                 for ang in JOINT_ANGLE_NAMES["knee"]]
     expected += [f"{s}_{ax}_deg" for s in SEGMENTS for ax in EULER_AXES]
     assert names == expected
     assert "left_knee_flexion_deg" in names and "pelvis_x_roll_deg" in names
@@ -178,6 +182,11 @@ def test_angles_csv_reads_back(walk_analysis: Analysis) -> None:
                                a.joint_angles_deg["right_hip"][:, 2], atol=5e-5)
     np.testing.assert_allclose(data[:, col["left_foot_y_pitch_deg"]],
                                a.euler_deg["left_foot"][:, 1], atol=5e-5)
+    np.testing.assert_allclose(data[:, col["right_knee_flexion_no_magnetometer_deg"]],
+                               a.constraint_knee_flexion_deg["right_knee"], atol=5e-5)
+    np.testing.assert_allclose(data[:, col["left_knee_internal_rotation_hinge_heading_deg"]],
+                               a.constraint_knee_angles_deg["left_knee"][:, 2], atol=5e-5)
+    assert any("hinge_heading_deg with the shank's heading" in c for c in comments)
     assert "# session_id: S-17 bad" in comments  # one line, whatever it was given
     assert "# subject: P03" in comments and "# side: both" in comments
     settings_line = next(c for c in comments if c.startswith("# filter_settings: "))
@@ -189,11 +198,16 @@ def test_angles_csv_gaps_and_unaligned_chain(walk_analysis: Analysis) -> None:
     a = walk_analysis
     euler = {**a.euler_deg, "pelvis": a.euler_deg["pelvis"].copy()}
     euler["pelvis"][10:20, 1] = np.nan
+    # an unaligned chain has no joint angles and no hinge-heading knees (they need the
+    # alignment); the magnetometer-free flexion needs none
     raw = replace(a, euler_deg=euler, joint_angles_deg={}, alignment=None,
-                  agreement_frame="raw modules", notes=("no pelvis heading",))
+                  agreement_frame="raw modules", notes=("no pelvis heading",),
+                  constraint_knee_angles_deg={})
     text = angles_csv(raw)
     comments, names, rows = read_angles_csv(text)
-    assert names[0] == "time_s" and len(names) == 1 + 3 * len(SEGMENTS)
+    assert names[0] == "time_s" and len(names) == 1 + 2 + 3 * len(SEGMENTS)
+    assert names[1:3] == ["left_knee_flexion_no_magnetometer_deg",
+                          "right_knee_flexion_no_magnetometer_deg"]
     assert not any("_hip_" in n for n in names)
     pitch = names.index("pelvis_y_pitch_deg")
     assert all(r[pitch] == "" for r in rows[10:20]) and rows[9][pitch] != ""

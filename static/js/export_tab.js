@@ -7,7 +7,7 @@ const EXPORTS = [
   ["session", "Session file (.gaitdash.zip)", "the recording with its calibration: re-import "
     + "it into any gaitdash", "session.gaitdash.zip"],
   ["angles.csv", "Joint and segment angles (CSV)", "one row per sample, unit-labelled columns, "
-    + "for spreadsheets", "angles.csv"],
+    + "for spreadsheets; the knees also by the hinge (no magnetometer)", "angles.csv"],
   ["opensense.sto", "OpenSense orientations (.sto)", "segment orientations for OpenSim's "
     + "inverse kinematics", "opensense.sto"],
   ["playback.html", "Standalone 3D playback (HTML)", "one file that plays the 3D model in any "
