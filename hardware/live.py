@@ -23,6 +23,7 @@ from fusion import (
     CalibrationRecord,
     DoubleStageFilter,
     FilterSettings,
+    FilterState,
     align_chain,
     joint_angles,
     segment_orientations,
@@ -91,6 +92,11 @@ class LiveFusion:
     @property
     def alignment(self) -> ChainAlignment | None:
         return self._alignment
+
+    @property
+    def filter_states(self) -> dict[str, FilterState]:
+        """Each module's stage-1 memory now (orientation, learnt bias, reference field)."""
+        return {seg: f.state for seg, f in self._filters.items()}
 
     def push(self, frames: Sequence[Frame]) -> LiveState:
         """Filter these frames (configuration frames update the units); return the newest."""

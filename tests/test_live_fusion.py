@@ -243,7 +243,7 @@ def test_the_live_view_runs_the_configured_form_and_holds_a_disturbed_shank() ->
 
     uncalibrated = LiveFusion({}, FilterSettings.extended())
     uncalibrated.push(frames[:400])
-    ref = uncalibrated._filters["right_shank"].state.mag_reference
+    ref = uncalibrated.filter_states["right_shank"].mag_reference
     assert ref is not None, "the settling rest should give the rejection its reference field"
     sig = disturbed.recording.modules["right_shank"]
     assert sig.mag is not None
