@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from fusion.desaturation import desaturate_gyro
 from fusion.filter import DoubleStageFilter, FilterDiagnostics, FusionParams
 from fusion.recording import ModuleSignals
 from fusion.rest import initial_still_period
@@ -97,6 +98,13 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
     acc = np.ascontiguousarray(acc, dtype=np.float64)
     n = gyr.shape[0]
     g_ok = np.all(np.isfinite(gyr), 1) if gyr_valid is None else np.asarray(gyr_valid, bool)
+    st = params.settings
+    if st.gyro_desaturation_dlpf_hz > 0.0 and not g_ok.all() and n > 1:
+        # raw rates (the ADC clips before any bias removal); the flags stay, so extension 4
+        # still re-learns the inclination at the next stance
+        rate = 1.0 / float(np.median(np.diff(time_s)))
+        gyr = desaturate_gyro(gyr, g_ok, rate, st.gyro_desaturation_dlpf_hz,
+                              np.radians(st.gyro_full_scale_dps))
     a_ok = np.all(np.isfinite(acc), 1) if acc_valid is None else np.asarray(acc_valid, bool)
     still = _settled(initial_still_period(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok),
                      time_s)

@@ -39,7 +39,8 @@ _EXTENSION_FIELDS = (
     "mag_dip_tolerance_deg", "mag_reference_time_constant_s", "mag_min_undisturbed_s",
     "mag_max_rejection_s", "mag_new_field_s", "mag_new_field_min_gyr_rad_s",
     "sat_stance_min_duration_s", "sat_stance_gyr_threshold_rad_s",
-    "sat_stance_acc_tolerance_m_s2", "sat_time_constant_s", "sat_acc_gain")
+    "sat_stance_acc_tolerance_m_s2", "sat_time_constant_s", "sat_acc_gain",
+    "gyro_desaturation_dlpf_hz", "gyro_full_scale_dps")
 
 #: The extended preset's values, per extension (chosen on BROAD's tuning half, odd trials;
 #: see :meth:`FilterSettings.extended`). Each group alone is that extension on its own.
@@ -185,6 +186,12 @@ class FilterSettings:
             corrupted memory gives way to the still accelerometer. Default 0.03.
         sat_acc_gain: ... and the accelerometer's proportional weight is multiplied by this
             (the PI integral does not see the extra part: it is no gyro bias). Default 8.
+        gyro_desaturation_dlpf_hz: pre-processing, not the kernel (``fusion.desaturation``):
+            the chip's DLPF bandwidth (Hz); > 0 re-estimates, before the filter, the rate the
+            ADC clipped ahead of that low pass in each flagged (``gyr_valid`` False) span.
+            0 disables it (default; the extended preset leaves it off: on the synthetic
+            paper_hardware walk it helps the shanks but hurts the feet, see README).
+        gyro_full_scale_dps: the gyro's clipping level (°/s) for the above. Default 250.
     """
 
     acc_time_constant_s: float = 8.0
@@ -219,6 +226,8 @@ class FilterSettings:
     sat_stance_acc_tolerance_m_s2: float = 0.5
     sat_time_constant_s: float = 0.03
     sat_acc_gain: float = 8.0
+    gyro_desaturation_dlpf_hz: float = 0.0
+    gyro_full_scale_dps: float = 250.0
 
     def __post_init__(self) -> None:
         for name in ("acc_time_constant_s", "acc_weight", "mag_weight", "kp_per_s",
