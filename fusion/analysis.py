@@ -193,7 +193,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             notes.append(f"{sig.module} ({seg}): no gyroscope/accelerometer — fusion not "
                          "applicable, reference shown as recorded")
             continue
-        params = FusionParams(settings=settings, calibration=calibrations.get(sig.module))
+        params = FusionParams(settings=settings, calibration=calibrations.get(sig.module),
+                              sensor=recording.config)
         estimates[seg] = estimate_module(sig, params)
         notes.extend(_field_warnings(sig, params.calibration, estimates[seg].still))
     if not estimates:

@@ -90,6 +90,23 @@ def _settled(still: tuple[int, int] | None, time_s: FloatArray) -> tuple[int, in
     return (s0, cut) if time_s[max(cut - 1, s0)] - time_s[s0] >= 1.0 else still
 
 
+def _desaturated(gyr: FloatArray, g_ok: np.ndarray, time_s: FloatArray,
+                 params: FusionParams) -> FloatArray:
+    """Extension 5 on the raw rates (the ADC clips before any bias removal), when it is on,
+    the chip's DLPF and range are known and some sample is flagged; the flags stay, so
+    extension 4 still re-learns the inclination at the next stance."""
+    smoothing = params.settings.gyro_desaturation_smoothing
+    sensor = params.sensor
+    if (smoothing <= 0.0 or sensor is None or sensor.dlpf_hz is None
+            or sensor.gyro_range_dps is None or g_ok.all() or gyr.shape[0] < 2):
+        return gyr
+    rate = 1.0 / float(np.median(np.diff(time_s)))
+    if not sensor.dlpf_hz < 0.4 * rate:  # no low pass worth inverting below Nyquist
+        return gyr
+    return desaturate_gyro(gyr, g_ok, rate, sensor.dlpf_hz, np.radians(sensor.gyro_range_dps),
+                           smoothing=smoothing)
+
+
 def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatArray,
                     params: FusionParams, *, gyr_valid: Any = None, acc_valid: Any = None,
                     mag_valid: Any = None) -> ModuleEstimate:
@@ -98,13 +115,7 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
     acc = np.ascontiguousarray(acc, dtype=np.float64)
     n = gyr.shape[0]
     g_ok = np.all(np.isfinite(gyr), 1) if gyr_valid is None else np.asarray(gyr_valid, bool)
-    st = params.settings
-    if st.gyro_desaturation_dlpf_hz > 0.0 and not g_ok.all() and n > 1:
-        # raw rates (the ADC clips before any bias removal); the flags stay, so extension 4
-        # still re-learns the inclination at the next stance
-        rate = 1.0 / float(np.median(np.diff(time_s)))
-        gyr = desaturate_gyro(gyr, g_ok, rate, st.gyro_desaturation_dlpf_hz,
-                              np.radians(st.gyro_full_scale_dps))
+    gyr = _desaturated(gyr, g_ok, time_s, params)
     a_ok = np.all(np.isfinite(acc), 1) if acc_valid is None else np.asarray(acc_valid, bool)
     still = _settled(initial_still_period(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok),
                      time_s)
@@ -178,6 +189,10 @@ def estimate_module(signals: ModuleSignals,
     p = _as_params(params)
     if signals.gyr_increment_rad is not None and p.settings.gyro_samples != "interval_mean":
         p = replace(p, settings=replace(p.settings, gyro_samples="interval_mean"))
+    if signals.gyr_increment_rad is not None:
+        # increments integrate the DLPF output over a frame: the desaturation's model of
+        # point samples of that output does not hold for them
+        p = replace(p, sensor=None)
     gyr = signals.gyro_rates()
     acc = signals.specific_force()
     if gyr is None or acc is None:

@@ -18,6 +18,7 @@ from fusion.settings import FilterSettings
 
 if TYPE_CHECKING:
     from fusion.calibration import CalibrationRecord
+    from fusion.recording import SensorConfig
 
 __all__ = ["DoubleStageFilter", "FilterDiagnostics", "FilterState", "FusionParams"]
 
@@ -28,13 +29,16 @@ class FusionParams:
 
     ``gyro_offset_rad_s``: Eq. 1's ω_off. ``"auto"`` estimates it from the initial still
     period (detected automatically), else the calibration record's, else zero. An explicit
-    3-vector wins; ``None`` means no offset removal.
+    3-vector wins; ``None`` means no offset removal. ``sensor``: how the samples were made
+    (the chip's DLPF bandwidth and gyro range, for the gyro desaturation; a recording's
+    ``config``).
     """
 
     settings: FilterSettings = field(default_factory=FilterSettings)
     calibration: CalibrationRecord | None = None
     gyro_offset_rad_s: Any = "auto"
     initial_orientation: FloatArray | None = None
+    sensor: SensorConfig | None = None
 
 
 @dataclass(frozen=True)

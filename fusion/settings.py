@@ -40,7 +40,7 @@ _EXTENSION_FIELDS = (
     "mag_max_rejection_s", "mag_new_field_s", "mag_new_field_min_gyr_rad_s",
     "sat_stance_min_duration_s", "sat_stance_gyr_threshold_rad_s",
     "sat_stance_acc_tolerance_m_s2", "sat_time_constant_s", "sat_acc_gain",
-    "gyro_desaturation_dlpf_hz", "gyro_full_scale_dps")
+    "gyro_desaturation_smoothing")
 
 #: The extended preset's values, per extension (chosen on BROAD's tuning half, odd trials;
 #: see :meth:`FilterSettings.extended`). Each group alone is that extension on its own.
@@ -62,6 +62,7 @@ EXTENSION_VALUES: dict[str, dict[str, float]] = {
     "acc": {"acc_inertial_time_constant_s": 3.0, "acc_weight": 5.0, "acc_time_constant_s": 1.0},
     "mag": {"mag_norm_tolerance": 0.1},
     "sat": {"sat_stance_min_duration_s": 0.05},
+    "desat": {"gyro_desaturation_smoothing": 0.03},
 }
 #: What the extended preset changes of the paper's own fields beside the three extensions,
 #: re-tuned with all three on (BROAD tuning half; see :meth:`FilterSettings.extended`):
@@ -120,7 +121,7 @@ class FilterSettings:
             from the recording.
 
     Extensions beyond the paper (issue 7; each off by default, the plain paper form; the
-    first field of each group switches it, 0 = off; :meth:`extended` turns all four on):
+    first field of each group switches it, 0 = off; :meth:`extended` turns all five on):
 
     1. Rest detection and gyro-bias estimation during the whole recording:
         rest_min_duration_s: the rest conditions must hold this long (s) before the bias
@@ -186,12 +187,17 @@ class FilterSettings:
             corrupted memory gives way to the still accelerometer. Default 0.03.
         sat_acc_gain: ... and the accelerometer's proportional weight is multiplied by this
             (the PI integral does not see the extra part: it is no gyro bias). Default 8.
-        gyro_desaturation_dlpf_hz: pre-processing, not the kernel (``fusion.desaturation``):
-            the chip's DLPF bandwidth (Hz); > 0 re-estimates, before the filter, the rate the
-            ADC clipped ahead of that low pass in each flagged (``gyr_valid`` False) span.
-            0 disables it (default; the extended preset leaves it off: on the synthetic
-            paper_hardware walk it helps the shanks but hurts the feet, see README).
-        gyro_full_scale_dps: the gyro's clipping level (°/s) for the above. Default 250.
+    5. Gyro desaturation (pre-processing before the kernel, :mod:`fusion.desaturation`): the
+       MPU-6050 clips at ±full scale *before* its DLPF, so a flagged (``gyr_valid`` False)
+       span under-reports the swing; the clipped pre-filter rate is re-estimated and the
+       filtered excess added back. Needs the chip's DLPF bandwidth and gyro range, which
+       only a device recording states (``SensorConfig.dlpf_hz`` / ``gyro_range_dps``, given
+       as ``FusionParams.sensor``); without them, or with no flagged sample, nothing changes:
+        gyro_desaturation_smoothing: the penalty weight λ on the re-estimated rate's 4th
+            difference (dimensionless, per window). 0 disables the step (default). Extended
+            preset: 0.03, chosen on the synthetic paper-hardware walk's seeds 3–7 (0–2 held
+            out) — a sharp optimum (0.01 and 0.1 wreck the feet): validated on synthetic
+            data only.
     """
 
     acc_time_constant_s: float = 8.0
@@ -226,8 +232,7 @@ class FilterSettings:
     sat_stance_acc_tolerance_m_s2: float = 0.5
     sat_time_constant_s: float = 0.03
     sat_acc_gain: float = 8.0
-    gyro_desaturation_dlpf_hz: float = 0.0
-    gyro_full_scale_dps: float = 250.0
+    gyro_desaturation_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("acc_time_constant_s", "acc_weight", "mag_weight", "kp_per_s",
@@ -247,7 +252,8 @@ class FilterSettings:
 
     @classmethod
     def extended(cls, **overrides: Any) -> FilterSettings:
-        """All four extensions on at the values chosen on BROAD's tuning half, with the
+        """All five extensions on (the first three at the values chosen on BROAD's tuning
+        half, the last two on the synthetic paper-hardware walk's seeds 3–7), with the
         paper's gains, Eq. 7 update and gyro-sample rule re-tuned beside them
         (``EXTENDED_VALUES`` = the groups of ``EXTENSION_VALUES`` + ``EXTENDED_BASE_VALUES``);
         ``overrides`` replace any field."""
@@ -255,8 +261,8 @@ class FilterSettings:
 
     @classmethod
     def with_extension(cls, name: str, **overrides: Any) -> FilterSettings:
-        """The plain form with one extension on (``"rest"``, ``"acc"``, ``"mag"`` or
-        ``"sat"``) at the extended preset's values."""
+        """The plain form with one extension on (``"rest"``, ``"acc"``, ``"mag"``, ``"sat"``
+        or ``"desat"``) at the extended preset's values."""
         if name not in EXTENSION_VALUES:
             raise ValueError(f"extension must be one of {sorted(EXTENSION_VALUES)}, got {name!r}")
         return cls(**{**EXTENSION_VALUES[name], **overrides})

@@ -8,6 +8,7 @@ from fusion import FilterSettings
 from fusion.desaturation import desaturate_gyro
 from fusion.estimate import estimate_arrays
 from fusion.filter import FusionParams
+from fusion.recording import SensorConfig
 from fusion.synthetic import hardware as hw
 
 FS = np.radians(250.0)
@@ -46,9 +47,10 @@ def test_no_flags_no_change() -> None:
     t = np.arange(true.shape[0]) / 200.0
     dt = np.full(t.size, 1 / 200.0)
     dt[0] = 0.0
-    off = FusionParams(settings=FilterSettings.extended(), gyro_offset_rad_s=None)
-    on = FusionParams(settings=FilterSettings.extended(gyro_desaturation_dlpf_hz=5.0),
-                      gyro_offset_rad_s=None)
+    chip = SensorConfig(gyro_range_dps=250.0, dlpf_hz=5.0)
+    off = FusionParams(settings=FilterSettings.extended(gyro_desaturation_smoothing=0.0),
+                       gyro_offset_rad_s=None, sensor=chip)
+    on = FusionParams(settings=FilterSettings.extended(), gyro_offset_rad_s=None, sensor=chip)
     q_off = estimate_arrays(true, acc, None, t, dt, off, gyr_valid=valid).quat
     q_on = estimate_arrays(true, acc, None, t, dt, on, gyr_valid=valid).quat
     np.testing.assert_array_equal(q_on, q_off)
