@@ -54,3 +54,29 @@ def test_no_flags_no_change() -> None:
     q_off = estimate_arrays(true, acc, None, t, dt, off, gyr_valid=valid).quat
     q_on = estimate_arrays(true, acc, None, t, dt, on, gyr_valid=valid).quat
     np.testing.assert_array_equal(q_on, q_off)
+
+
+def test_the_analysis_desaturates_from_the_recordings_own_chip_settings() -> None:
+    """End to end: the paper-hardware walk (±250 °/s, 5 Hz DLPF in its configuration) with
+    the extended preset recovers the shanks (measured 6.1° / 5.7° vs 18.7° / 17.2° without,
+    seed 0); the same recording without the DLPF in its configuration is left as it was
+    (nothing to invert against)."""
+    from dataclasses import replace
+
+    from bench.synthetic import orientation_rmse
+    from fusion import analyse_recording, synthetic
+
+    walk = synthetic.walk(seed=0, profile="paper_hardware")
+    cals = synthetic.suit_calibrations(0, "paper_hardware")
+    assert walk.recording.config.dlpf_hz == 5.0 and walk.recording.config.gyro_range_dps == 250
+
+    def shanks(rec: object, settings: FilterSettings) -> list[float]:
+        an = analyse_recording(rec, settings, calibrations=cals)  # type: ignore[arg-type]
+        return [orientation_rmse(an.sensor_quat[s], walk.truth.sensor_quat[s])["total"]
+                for s in ("left_shank", "right_shank")]
+
+    on = shanks(walk.recording, FilterSettings.extended())
+    off = shanks(walk.recording, FilterSettings.extended(gyro_desaturation_smoothing=0.0))
+    assert max(on) < 8.0 and min(off) > 12.0, (on, off)
+    unknown_chip = replace(walk.recording, config=replace(walk.recording.config, dlpf_hz=None))
+    assert shanks(unknown_chip, FilterSettings.extended()) == off
