@@ -29,7 +29,8 @@ __all__ = ["butterworth2", "desaturate_gyro", "flagged_spans"]
 
 
 def butterworth2(fs: float, fc: float) -> tuple[FloatArray, FloatArray]:
-    """Digital 2nd-order Butterworth low pass (bilinear, pre-warped): (b, a)."""
+    """Digital 2nd-order Butterworth low pass (bilinear, pre-warped): (b, a) — the model of
+    the chip's DLPF here, and the simulated chip's own filter in ``fusion.synthetic``."""
     k = np.tan(np.pi * fc / fs)
     norm = 1.0 / (1.0 + np.sqrt(2.0) * k + k * k)
     b = np.array([k * k, 2.0 * k * k, k * k]) * norm

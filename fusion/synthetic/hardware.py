@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fusion.conventions import GRAVITY_M_S2
+from fusion.desaturation import butterworth2
 from fusion.rotations import FloatArray
 
 __all__ = [
@@ -49,15 +50,6 @@ UT_PER_GAUSS: Final = 100.0
 
 INT16_MIN: Final = -32768
 INT16_MAX: Final = 32767
-
-
-def butterworth2(fs: float, fc: float) -> tuple[FloatArray, FloatArray]:
-    """Digital 2nd-order Butterworth low pass (bilinear transform, pre-warped): (b, a)."""
-    k = np.tan(np.pi * fc / fs)
-    norm = 1.0 / (1.0 + np.sqrt(2.0) * k + k * k)
-    b = np.array([k * k, 2.0 * k * k, k * k]) * norm
-    a = np.array([1.0, 2.0 * (k * k - 1.0) * norm, (1.0 - np.sqrt(2.0) * k + k * k) * norm])
-    return b, a
 
 
 def _impulse_response(b: FloatArray, a: FloatArray, tol: float = 1e-12,
