@@ -105,11 +105,14 @@ def _fit_axis(y: FloatArray, m: _Model, fs_lim: float, iters: int) -> FloatArray
 def desaturate_gyro(gyr: FloatArray, valid: NDArray[np.bool_], rate_hz: float,
                     dlpf_hz: float, full_scale_rad_s: float, *, margin_before_s: float = 0.2,
                     margin_after_s: float = 0.15, order: int = 4, smoothing: float = 0.03,
-                    iters: int = 8) -> FloatArray:
+                    iters: int = 8, max_window_s: float = 3.0) -> FloatArray:
     """Raw gyro rates (rad/s, before bias removal) with each flagged span's clip undone.
 
     ``valid`` flags the samples the clipping changed; each span is widened by the margins
     (the clip precedes its smear). Returns a copy; unflagged recordings come back equal.
+    A window longer than ``max_window_s`` (clipping that never lets go, e.g. running with a
+    ±250 °/s gyro) is left as measured: the dense solve grows with its length cubed, and a
+    smooth extrapolation over seconds would be a guess.
     """
     out = np.array(gyr, dtype=np.float64, copy=True)
     spans = flagged_spans(np.asarray(valid, bool))
@@ -129,7 +132,7 @@ def desaturate_gyro(gyr: FloatArray, valid: NDArray[np.bool_], rate_hz: float,
     models: dict[int, _Model] = {}
     for w0, w1 in windows:
         n = w1 - w0
-        if n < order + 4:
+        if n < order + 4 or n > max_window_s * rate_hz:
             continue
         if n not in models:
             models[n] = _Model(n, b, a, order, smoothing)

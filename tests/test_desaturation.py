@@ -80,3 +80,21 @@ def test_the_analysis_desaturates_from_the_recordings_own_chip_settings() -> Non
     assert max(on) < 8.0 and min(off) > 12.0, (on, off)
     unknown_chip = replace(walk.recording, config=replace(walk.recording.config, dlpf_hz=None))
     assert shanks(unknown_chip, FilterSettings.extended()) == off
+
+
+def test_clipping_that_never_lets_go_is_left_as_measured() -> None:
+    """Ten seconds of swings past full scale twice a second (say, running with a ±250 °/s
+    gyro): the flagged spans merge into one window; no dense solve over it (it would grow
+    with its length cubed, and extrapolate for seconds), the rates stay as measured — while
+    one such swing alone is desaturated."""
+    t = np.arange(0.0, 10.0, 1e-3)
+    w = np.zeros((t.size, 3))
+    w[:, 1] = np.radians(400.0) * np.sin(2.0 * np.pi * 1.0 * t)
+    true = hw.lowpass2(w, 1000.0, 5.0)[4::5]
+    meas = hw.lowpass2(np.clip(w, -FS, FS), 1000.0, 5.0)[4::5]
+    valid = np.all(np.abs(meas - true) <= 0.01 * FS, axis=1)
+    assert (~valid).mean() > 0.3
+    np.testing.assert_array_equal(desaturate_gyro(meas, valid, 200.0, 5.0, FS), meas)
+    one = slice(0, 200)  # the first second alone: its window is short, so it is worked on
+    assert not np.array_equal(desaturate_gyro(meas[one], valid[one], 200.0, 5.0, FS),
+                              meas[one])
