@@ -22,6 +22,7 @@ Frame facts (verified against BROAD's optical truth on still stretches, see
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -41,12 +42,14 @@ def nwu_to_enu(q_nwu: FloatArray) -> FloatArray:
 
 
 def vqf_online(gyr: FloatArray, acc: FloatArray, mag: FloatArray | None,
-               rate_hz: float) -> FloatArray:
-    """VQF (C++ batch update), default parameters."""
+               rate_hz: float, **params: Any) -> FloatArray:
+    """VQF (C++ batch update), default parameters unless ``params`` (VQF's keyword names,
+    e.g. ``magDistRejectionEnabled=False``) say otherwise."""
     from vqf import VQF
 
     g, a = as_float64(gyr, acc)
-    out = VQF(1.0 / rate_hz).updateBatch(g, a, None if mag is None else as_float64(mag)[0])
+    m = None if mag is None else as_float64(mag)[0]
+    out = VQF(1.0 / rate_hz, **params).updateBatch(g, a, m)
     return np.asarray(out["quat6D" if mag is None else "quat9D"])
 
 

@@ -10,6 +10,12 @@ vendor orientation matrix, 100 Hz, 33.7 s (not gait; placement undocumented). Bo
 get the same raw signals (Mag in a.u., i.e. normalised to the vendor's calibration field:
 any consistent unit works). Agreement via :func:`fusion.compare_orientations`: geodesic RMSE
 and per Euler axis (paper Eq. 10) RMSE and bias, no heading alignment (all are 9-axis).
+
+Beside each filter as configured, the same filter with its magnetic disturbance rejection off
+(``no rejection`` rows): the difference is what the rejection alone does to the agreement, and
+``rej %`` is the share of field samples our extended form judged disturbed. A vendor filter is
+not a truth: where the field is disturbed, agreeing with it means copying its own choice of how
+far to follow the magnetometer.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -49,8 +56,21 @@ def estimates(ex: XsensExport, settings: Any) -> dict[str, np.ndarray]:
         ext = fusion.FilterSettings.extended()
         out["ours 9D extended"] = np.asarray(fusion.estimate_orientation(
             s.gyr_rad_s, s.acc_m_s2, s.mag, ex.rate_hz, ext, timestamps=s.time_s))
+        out["ours 9D ext., no rejection"] = np.asarray(fusion.estimate_orientation(
+            s.gyr_rad_s, s.acc_m_s2, s.mag, ex.rate_hz, replace(ext, mag_norm_tolerance=0.0),
+            timestamps=s.time_s))
     out["VQF 9D"] = vqf_online(s.gyr_rad_s, s.acc_m_s2, s.mag, ex.rate_hz)
+    out["VQF 9D, no rejection"] = vqf_online(s.gyr_rad_s, s.acc_m_s2, s.mag, ex.rate_hz,
+                                             magDistRejectionEnabled=False)
     return out
+
+
+def rejected_share(ex: XsensExport) -> float:
+    """Share of the field samples the extended form judged disturbed (extension 3)."""
+    import fusion
+
+    est = fusion.estimate_module(ex.signals, fusion.FilterSettings.extended())
+    return est.diagnostics.magnetic_disturbance_share
 
 
 def agreement_rows(files: Sequence[Path], settings: Any, skip_s: float = 0.0,
@@ -66,6 +86,7 @@ def agreement_rows(files: Sequence[Path], settings: Any, skip_s: float = 0.0,
             raise ValueError(f"{path.name}: no vendor orientation columns")
         ref = np.where(sig.ref_valid[:, None], sig.ref_quat, np.nan)
         keep = sig.time_s >= sig.time_s[0] + skip_s
+        rejected = rejected_share(ex) if filter_available() else float("nan")
         for name, q in estimates(ex, settings).items():
             still = (0, min(int(ex.rate_hz), q.shape[0]))
             a = compare_orientations(q[keep], ref[keep], still=still if align else None,
@@ -75,6 +96,7 @@ def agreement_rows(files: Sequence[Path], settings: Any, skip_s: float = 0.0,
             for axis in EULER_AXES:
                 row[f"{axis}_rmse"] = a.per_axis[axis].rmse
                 row[f"{axis}_bias"] = a.per_axis[axis].bias
+            row["rejected_share"] = rejected if name == "ours 9D extended" else float("nan")
             row["notes"] = "; ".join(a.notes)
             rows.append(row)
     return rows
@@ -83,19 +105,21 @@ def agreement_rows(files: Sequence[Path], settings: Any, skip_s: float = 0.0,
 def format_rows(rows: list[dict[str, Any]]) -> str:
     width = max([8, *(len(str(r["filter"])) for r in rows)])
     head = (f"{'sensor':9s} {'filter':{width}s} {'n':>5s} {'geod':>6s}  "
-            + "  ".join(f"{a + ' rmse/bias':>17s}" for a in EULER_AXES))
+            + "  ".join(f"{a + ' rmse/bias':>17s}" for a in EULER_AXES) + f"  {'rej %':>5s}")
     lines = ["agreement with the Xsens filter (deg): geodesic RMSE; Eq. 10 Euler RMSE / bias",
              head, "-" * len(head)]
 
     def line(sensor: str, filt: str, n: str, r: dict[str, float]) -> str:
         cells = "  ".join(f"{r[f'{a}_rmse']:8.2f}/{r[f'{a}_bias']:+8.2f}" for a in EULER_AXES)
-        return f"{sensor:9s} {filt:{width}s} {n:>5s} {r['geodesic_rmse']:6.2f}  {cells}"
+        rej = r.get("rejected_share", float("nan"))
+        rej_cell = f"{100.0 * rej:5.1f}" if np.isfinite(rej) else f"{'':5s}"
+        return f"{sensor:9s} {filt:{width}s} {n:>5s} {r['geodesic_rmse']:6.2f}  {cells}  {rej_cell}"
 
     for r in rows:
         lines.append(line(r["sensor"], r["filter"], str(r["n"]), r))
     for filt in dict.fromkeys(r["filter"] for r in rows):
         sel = [r for r in rows if r["filter"] == filt]
-        keys = [k for k in sel[0] if k.endswith(("_rmse", "_bias"))]
+        keys = [k for k in sel[0] if k.endswith(("_rmse", "_bias", "_share"))]
         mean = {k: float(np.mean([r[k] for r in sel])) for k in keys}
         lines.append(line("mean", filt, "", mean))
     notes = sorted({r["notes"] for r in rows if r["notes"]})

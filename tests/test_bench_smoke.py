@@ -211,6 +211,12 @@ def test_xsens_agreement_main(capsys: pytest.CaptureFixture[str]) -> None:
     rows = xsens_agreement.agreement_rows(xsens_agreement.trial_files()[:1], None)
     vqf = next(r for r in rows if r["filter"] == "VQF 9D")
     assert vqf["geodesic_rmse"] < 5.0  # the legacy export's NWU frame was converted
+    by_name = {r["filter"]: r for r in rows}
+    assert {"ours 9D ext., no rejection", "VQF 9D, no rejection"} <= set(by_name)
+    # 21AF's field never leaves the tolerance: the rejection must change nothing there
+    ext = by_name["ours 9D extended"]
+    assert ext["rejected_share"] == 0.0
+    assert ext["geodesic_rmse"] == by_name["ours 9D ext., no rejection"]["geodesic_rmse"]
 
 
 def test_decoder_main_short(capsys: pytest.CaptureFixture[str]) -> None:
