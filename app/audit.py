@@ -1,4 +1,5 @@
-"""The audit log: who viewed, exported, deleted … which session, when (``audit_events``).
+"""The audit log: who viewed, exported, deleted … which session, who signed in, when
+(``audit_events``).
 
 Routes call :func:`record` with the principal they were given (``who: CurrentPrincipal``), so
 real accounts will change who is recorded, not this module. Each event is one row written in
@@ -8,7 +9,9 @@ order in the routes: disclosures (views, exports, 3D viewers) and deletions are 
 their checks but *before* the data leaves or the rows go, so an event whose action then failed
 is possible, an action without its event is not. Creations and changes (upload, marker, live
 start and stop, calibration) are recorded after the fact: the new id exists only then, and no
-data leaves the server with them.
+data leaves the server with them. A sign-in is recorded before its credential is issued, a
+refused one before the 401 goes out; attempts the throttle turns away (429) are not written,
+so a guesser cannot fill the log faster than the throttle lets them try.
 
 ``detail`` holds small, non-identifying facts (the export kind, a generated file name, a
 module code), never free text such as upload file names, notes or marker labels: erasing a
@@ -42,9 +45,14 @@ __all__ = ["ACTIONS", "Action", "event_row", "format_event", "operator", "read_e
 log = logging.getLogger("gaitdash.audit")
 
 #: ``share``: a review link created or revoked, a grant given or withdrawn (``detail`` names
-#: the link, or the subject and grantee ids); ``account``: an administrator's change of one
+#: the link, or the subject and grantee ids); ``account``: a change of one account (by an
+#: administrator, or ``change=password`` by its owner); ``sign_in``: a password sign-in
+#: (``via=cookie`` or ``token``) or a review link opened (``via=review_link``), with
+#: ``result=ok`` or ``refused`` — a refused one names the account if the name exists, else
+#: the principal is ``unknown`` (a typed name may be a password in the wrong field);
+#: ``sign_out``: a credential signed out.
 Action = Literal["view", "view_3d", "export", "delete", "upload", "marker", "live_start",
-                 "live_stop", "calibrate", "erase", "share", "account"]
+                 "live_stop", "calibrate", "erase", "share", "account", "sign_in", "sign_out"]
 ACTIONS: tuple[str, ...] = get_args(Action)
 
 #: repeated views of one session by one principal within this many seconds are one viewing:

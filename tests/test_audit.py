@@ -191,9 +191,14 @@ def test_the_log_lists_each_action_newest_first(audited: Audited) -> None:
     # the second clinician's events are theirs, on their session only; everything else is the
     # administrator's, including creating that account
     theirs = [ln for ln in lines if ln.principal == audited.other_id]
-    assert acts(theirs) == ["view", "upload"] and {ln.session for ln in theirs} == {
-        audited.other}
-    assert all(ln.principal == audited.admin_id for ln in lines if ln.session != audited.other)
+    assert acts(theirs) == ["view", "upload", "sign_in"]  # their token's sign-in first
+    assert {ln.session for ln in theirs if ln.action != "sign_in"} == {audited.other}
+    assert all(ln.principal == audited.admin_id for ln in lines
+               if ln.session != audited.other and ln.action != "sign_in")
+    sign_ins = [ln for ln in lines if ln.action == "sign_in"]
+    assert sorted(ln.principal for ln in sign_ins) == sorted([audited.admin_id,
+                                                              audited.other_id])
+    assert all({"via=token", "result=ok"} <= set(ln.rest) for ln in sign_ins)
     account = [ln for ln in lines if ln.action == "account"]
     assert len(account) == 1 and f"user={audited.other_id}" in account[0].rest
     assert "added=true" in account[0].rest and "role=clinician" in account[0].rest

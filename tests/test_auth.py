@@ -6,7 +6,9 @@ Origin; a sign-in posted from another site; guessing passwords past the limit (t
 is refused too until the window passes), spraying many user names from one address; a token
 after sign-out, after a password change, after the account was disabled from the command
 line (its open WebSocket is cut by the sweeper); the database and log searched for any
-password or token in clear.
+password or token in clear; the audit log read back after sign-ins, refusals, sign-outs, a
+password change and a guessing run (the throttle's refusals leave no rows, typed unknown names
+are not written).
 """
 
 from __future__ import annotations
@@ -153,6 +155,49 @@ def test_password_change_revokes_the_other_sign_ins(srv: ServerProcess) -> None:
     assert password not in log and "a-new-long-password" not in log
 
 
+def _audit_lines(server: ServerProcess, *args: str) -> list[list[str]]:
+    """``gaitdash data audit`` of the server's data, each line split into its fields."""
+    done = subprocess.run([str(GAITDASH), "data", "audit", "--data-dir", str(server.data_dir),
+                           "--limit", "0", *args], capture_output=True, text=True,
+                          timeout=60, check=False)
+    assert done.returncode == 0, done.stderr
+    return [line.split() for line in done.stdout.splitlines()]
+
+
+def test_sign_ins_refusals_sign_outs_and_password_changes_are_audited(
+        srv: ServerProcess) -> None:
+    since = time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime(time.time() - 1))
+    password, token = srv.add_user("fay")  # an API token: a sign-in via=token
+    with srv.client(token) as t:
+        fay = t.get("/api/auth/me").json()["id"]
+        assert t.post("/api/auth/password", json={"current_password": "not-her-password",
+                                                  "new_password": "fays-new-password"}
+                      ).status_code == 403
+        assert t.post("/api/auth/password", json={"current_password": password,
+                                                  "new_password": "fays-new-password"}
+                      ).status_code == 204
+    c, r = _login(srv, "fay", "fays-new-password")
+    with c:
+        assert r.status_code == 200
+        assert c.post("/api/auth/logout", headers={CSRF: r.json()["csrf"]}).status_code == 204
+    assert _login(srv, "fay", "a-wrong-password")[1].status_code == 401
+    assert _login(srv, "my-password-typed-here", "x")[1].status_code == 401
+    lines = _audit_lines(srv, "--since", since)
+    mine = [ln for ln in reversed(lines) if ln[1] == fay]  # oldest first
+    got = [(ln[2], *sorted(f for f in ln[4:] if f.startswith(("via=", "result=", "change=")))
+            ) for ln in mine]
+    assert got == [("sign_in", "result=ok", "via=token"),
+                   ("sign_in", "result=refused", "via=password_change"),
+                   ("account", "change=password"),
+                   ("sign_in", "result=ok", "via=cookie"),
+                   ("sign_out",),
+                   ("sign_in", "result=refused", "via=cookie")]
+    assert all(ln[-1] == "from=127.0.0.1" for ln in mine)
+    unknown = [ln for ln in lines if ln[1] == "unknown"]
+    assert len(unknown) == 1 and "result=refused" in unknown[0]
+    assert not any("my-password-typed-here" in " ".join(ln) for ln in lines)
+
+
 def test_disabling_an_account_from_the_command_line_cuts_its_open_socket(
         srv: ServerProcess) -> None:
     _, token = srv.add_user("eve")
@@ -222,6 +267,14 @@ def test_guessing_is_throttled_per_user_name_and_per_address(tmp_path: Path) -> 
             assert r.status_code == 401, (i, r.text)
         r = httpx.post(url, json={"username": "admin", "password": server.password})
         assert r.status_code == 429
+        # the log holds each refusal the throttle let through, none of the 429s, and no name
+        # that is not an account's
+        lines = _audit_lines(server)
+        refused = [ln for ln in lines if ln[2] == "sign_in" and "result=refused" in ln]
+        assert len(refused) == 3 + 12
+        assert sum(ln[1] == "unknown" for ln in refused) == 12
+        assert not any(f"user{i}" in " ".join(ln) for ln in lines for i in range(12))
+        assert sum(ln[2] == "sign_in" and "result=ok" in ln for ln in lines) == 2
     finally:
         server.stop()
 

@@ -289,3 +289,21 @@ def test_deleting_a_session_revokes_its_links(shared: Shared) -> None:
             assert reviewer.get(f"/api/sessions/{sid}").status_code == 200
             assert c.delete(f"/api/sessions/{sid}").status_code == 204
             assert reviewer.get(f"/api/sessions/{sid}").status_code == 401
+
+
+def test_opening_a_review_link_is_audited_with_its_session(shared: Shared) -> None:
+    srv, a = shared.srv, shared.ids["SH-A"]
+    with srv.client() as c:
+        link_id, token = _link(c, a)
+    opened = httpx.post(f"{srv.url}/api/auth/review", json={"token": token}, timeout=30)
+    assert opened.status_code == 200, opened.text
+    forged = httpx.post(f"{srv.url}/api/auth/review", json={"token": "f" * 43}, timeout=30)
+    assert forged.status_code == 401
+    audit = subprocess.run([str(GAITDASH), "data", "audit", "--data-dir", str(srv.data_dir),
+                            "--limit", "0"], capture_output=True, text=True, check=True).stdout
+    mine = [ln.split() for ln in audit.splitlines() if f"link:{link_id}" in ln]
+    assert [(ln[2], ln[3]) for ln in mine] == [("sign_in", a)]
+    assert {"via=review_link", "result=ok"} <= set(mine[0])
+    assert token not in audit and "f" * 43 not in audit
+    assert any(ln.split()[1] == "unknown" and "via=review_link" in ln and "result=refused" in ln
+               for ln in audit.splitlines())

@@ -2,7 +2,8 @@
 
 Sign-in is throttled per user name and per client address (failures only, checked before the
 password is verified). A cookie sign-in must come from this origin (no Origin, or an allowed
-one): another site cannot sign a browser into an account of its choosing.
+one): another site cannot sign a browser into an account of its choosing. Every sign-in, refused
+or not, every review link opened and every sign-out is in the audit log (``app.audit``).
 """
 
 from __future__ import annotations
@@ -14,10 +15,12 @@ from fastapi import APIRouter, Depends, Request, Response
 from pydantic import BaseModel, Field
 
 from app import accounts, credentials
+from app.audit import record
 from app.auth import (
     COOKIE_NAME,
     SECURE_COOKIE_NAME,
     CurrentPrincipal,
+    Principal,
     presented_token,
     request_origin_allowed,
 )
@@ -89,7 +92,13 @@ def _address(request: Request) -> str:
     return f"addr:{request.client.host if request.client else '?'}"
 
 
-def _authenticate(st: AppState, request: Request, body: LoginIn) -> accounts.UserInfo:
+def _principal(info: accounts.UserInfo) -> Principal:
+    return Principal(id=info.id, role=info.role, username=info.username)
+
+
+def _authenticate(st: AppState, request: Request, body: LoginIn, via: str) -> accounts.UserInfo:
+    """The account, or 401 (audited as a refused sign-in ``via`` cookie, token or password
+    change; the throttle's 429 comes first and is not)."""
     throttle = st.login_throttle
     user_key, addr_key = f"user:{body.username}", _address(request)
     throttle.check(user_key)
@@ -98,6 +107,9 @@ def _authenticate(st: AppState, request: Request, body: LoginIn) -> accounts.Use
     if info is None:
         throttle.failed(user_key)
         throttle.failed(addr_key)
+        known = accounts.find_user(st.db, body.username)
+        who = _principal(known) if known is not None else Principal(id="unknown", role="")
+        record(st, who, "sign_in", None, request, via=via, result="refused")
         raise ApiError(401, "bad_credentials", "wrong user name or password (or the account "
                        "is disabled)")
     throttle.clear(user_key)
@@ -114,7 +126,8 @@ def login(body: LoginIn, request: Request, response: Response, st: State) -> MeO
     """Sign the page in: an HttpOnly, SameSite=Strict cookie for 12 hours; the answer holds
     the CSRF token for changes."""
     _check_origin(request, st)
-    user = _authenticate(st, request, body)
+    user = _authenticate(st, request, body, "cookie")
+    record(st, _principal(user), "sign_in", None, request, via="cookie", result="ok")
     token, info = credentials.issue(st.db, "browser", ttl=BROWSER_TTL, created_by=user.id,
                                     user_id=user.id)
     assert info.created_at is not None
@@ -126,7 +139,8 @@ def login(body: LoginIn, request: Request, response: Response, st: State) -> MeO
 @router.post("/tokens", status_code=201, responses=ERRORS)
 def create_token(body: TokenIn, request: Request, st: State) -> dict[str, Any]:
     """A bearer token for an API client (``Authorization: Bearer …``), shown only now."""
-    user = _authenticate(st, request, body)
+    user = _authenticate(st, request, body, "token")
+    record(st, _principal(user), "sign_in", None, request, via="token", result="ok")
     token, info = credentials.issue(st.db, "api", ttl=timedelta(days=body.expires_in_days),
                                     created_by=user.id, user_id=user.id, label=body.label)
     return {"token": token, "id": info.id, "expires_at": info.expires_at,
@@ -144,8 +158,12 @@ def open_review_link(body: ReviewIn, request: Request, response: Response, st: S
     info = credentials.resolve(st.db, body.token)
     if info is None or info.kind != "review":
         st.login_throttle.failed(addr_key)
+        record(st, Principal(id="unknown", role=""), "sign_in", None, request,
+               via="review_link", result="refused")
         raise ApiError(401, "link_invalid", "this review link has expired or was revoked: "
                        "ask the clinician for a new one")
+    record(st, Principal(id=f"link:{info.id}", role="reviewer"), "sign_in", info.session_id,
+           request, via="review_link", result="ok")
     # the cookie is about to be replaced: a sign-in it held is ended, not left valid unseen
     held, via_cookie = presented_token(request.headers, request.cookies)
     if held is not None and via_cookie and held != body.token:
@@ -167,9 +185,10 @@ def me(request: Request, who: CurrentPrincipal) -> MeOut:
 
 
 @router.post("/logout", status_code=204, responses=ERRORS)
-async def logout(st: State, who: CurrentPrincipal) -> Response:
+async def logout(request: Request, st: State, who: CurrentPrincipal) -> Response:
     """Sign out: the credential is revoked (a review link only leaves this browser — the
     link itself stays valid until its owner revokes it) and what it held open is cut."""
+    record(st, who, "sign_out", who.session_scope, request)
     if who.role != "reviewer":
         credentials.revoke(st.db, who.credential_id)
         await cut(st, [who.credential_id], "signed out")
@@ -186,7 +205,7 @@ async def change_password(body: PasswordIn, request: Request, st: State,
         raise ApiError(403, "review_only", "a review link has no password")
     try:  # a wrong current password counts toward the throttle like any failed sign-in
         _authenticate(st, request, LoginIn(username=who.username,
-                                           password=body.current_password))
+                                           password=body.current_password), "password_change")
     except ApiError as e:
         if e.status != 401:
             raise
@@ -197,5 +216,6 @@ async def change_password(body: PasswordIn, request: Request, st: State,
                                         keep_credential=who.credential_id)
     except accounts.AccountError as e:
         raise ApiError(422, "bad_password", str(e)) from e
+    record(st, who, "account", None, request, user=who.id, change="password", by="self")
     await cut(st, revoked, "password changed")
     return Response(status_code=204)
