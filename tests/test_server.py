@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import json
 import uuid
+from datetime import datetime, timedelta, timezone
 from functools import cache
 from pathlib import Path
 
@@ -189,3 +190,31 @@ def test_module_calibrations_are_used_by_later_sessions(server: ServerProcess) -
         detail = wait_ready(c, sid)
         assert detail["state"] == "ready"
         assert detail["calibrated_modules"] == sorted(cals)
+
+
+def test_times_are_sent_as_utc_and_read_with_their_offset(server: ServerProcess) -> None:
+    """A naive time in an answer would be read as local time by the page and most clients; a
+    ``since``/``until`` with an offset must mean that instant, not its clock reading."""
+    with server.client() as c:
+        r = upload(c, [("walk.csv", csv_text().encode())])
+        assert r.status_code == 202, r.text
+        sid = r.json()["id"]
+        listed = {s["id"]: s for s in c.get("/api/sessions").json()}
+        stamp = listed[sid]["recorded_at"]
+        assert stamp.endswith("Z"), stamp
+        assert c.get("/api/auth/me").json()["expires_at"].endswith("Z")
+        recorded = datetime.fromisoformat(stamp)
+        east, west = timezone(timedelta(hours=1)), timezone(timedelta(hours=-5))
+
+        def ids(**params: str) -> set[str]:
+            return {s["id"] for s in c.get("/api/sessions", params=params).json()}
+
+        # the same instant in Paris and New York: the session is at or after it …
+        assert sid in ids(since=recorded.astimezone(east).isoformat())
+        assert sid in ids(until=(recorded + timedelta(seconds=1)).astimezone(west).isoformat())
+        # … and a second later it is not
+        later = (recorded + timedelta(seconds=1)).astimezone(east).isoformat()
+        assert sid not in ids(since=later)
+        schema = c.get("/openapi.json").json()["components"]["schemas"]["SessionOut"]
+        recorded_schema = schema["properties"]["recorded_at"]
+        assert (recorded_schema["type"], recorded_schema["format"]) == ("string", "date-time")

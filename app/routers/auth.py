@@ -28,6 +28,7 @@ from app.errors import ApiError, ErrorBody
 from app.main import AppState, state_of
 from app.models import utcnow
 from app.revocation import cut
+from app.times import UtcTime, iso_utc
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 State = Annotated[AppState, Depends(state_of)]
@@ -65,7 +66,7 @@ class MeOut(BaseModel):
     role: str
     username: str
     session_scope: str | None
-    expires_at: datetime | None
+    expires_at: UtcTime | None
     csrf: str | None = Field(description="send as X-CSRF-Token with every change made with "
                              "the sign-in cookie")
 
@@ -143,7 +144,7 @@ def create_token(body: TokenIn, request: Request, st: State) -> dict[str, Any]:
     record(st, _principal(user), "sign_in", None, request, via="token", result="ok")
     token, info = credentials.issue(st.db, "api", ttl=timedelta(days=body.expires_in_days),
                                     created_by=user.id, user_id=user.id, label=body.label)
-    return {"token": token, "id": info.id, "expires_at": info.expires_at,
+    return {"token": token, "id": info.id, "expires_at": iso_utc(info.expires_at),
             "username": user.username, "role": user.role}
 
 

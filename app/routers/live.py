@@ -23,6 +23,7 @@ from app.auth import Clinician, CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
 from app.main import AppState, state_of
 from app.models import SUBJECT_CODE_PATTERN, Subject
+from app.times import iso_utc
 
 router = APIRouter(prefix="/api/live", tags=["live"])
 State = Annotated[AppState, Depends(state_of)]
@@ -147,8 +148,9 @@ def finish_calibration(request: Request, st: State, who: Clinician) -> dict[str,
     stored = store_calibration(st, record)
     audit.record(st, who, "calibrate", None, request, module=record.module,
                  source="figure-eight")
+    at = stored.calibrated_at
     return {"module": record.module, "residual": record.residual,
-            "coverage": record.coverage, "calibrated_at": stored.calibrated_at}
+            "coverage": record.coverage, "calibrated_at": None if at is None else iso_utc(at)}
 
 
 @router.delete("/calibration", status_code=204)

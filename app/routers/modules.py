@@ -7,7 +7,6 @@ never changes an old analysis.
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
@@ -19,6 +18,7 @@ from app.auth import Clinician
 from app.errors import ApiError
 from app.main import AppState, state_of
 from app.models import Module, utcnow
+from app.times import UtcTime
 from fusion import CalibrationRecord
 
 router = APIRouter(prefix="/api/modules", tags=["modules"])
@@ -29,7 +29,7 @@ MODULE_CODES = tuple(f"M{i}" for i in range(1, 8))
 class ModuleOut(BaseModel):
     module_code: str
     device_id: int
-    calibrated_at: datetime | None
+    calibrated_at: UtcTime | None
     calibration: dict[str, Any] | None
 
 

@@ -29,6 +29,7 @@ from app.ingest import import_error_detail, run_import, store_recording, store_s
 from app.main import AppState, state_of
 from app.models import Artifact, Job, Session, Subject, User, check_subject_code
 from app.revocation import cut
+from app.times import UtcTime, naive_utc
 from app.upload import read_multipart
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -73,7 +74,7 @@ class SessionOut(BaseModel):
     owner_name: str | None = Field(default=None, description="the owner's user name (not "
                                    "shown to review links)")
     subject_code: str | None
-    recorded_at: datetime
+    recorded_at: UtcTime
     protocol: str
     source_format: str
     source_filename: str
@@ -212,9 +213,9 @@ def list_sessions(st: State, who: Clinician,
         if q:
             stmt = stmt.where(Session.source_filename.contains(q) | Session.notes.contains(q))
         if since:
-            stmt = stmt.where(Session.recorded_at >= since.replace(tzinfo=None))
+            stmt = stmt.where(Session.recorded_at >= naive_utc(since))
         if until:
-            stmt = stmt.where(Session.recorded_at < until.replace(tzinfo=None))
+            stmt = stmt.where(Session.recorded_at < naive_utc(until))
         return [_out(x) for x in s.scalars(stmt)]
 
 

@@ -8,7 +8,7 @@ closes the colleague's open 3D views of them. Every share and its withdrawal is 
 
 from __future__ import annotations
 
-from datetime import datetime, timedelta
+from datetime import timedelta
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request, Response
@@ -23,6 +23,7 @@ from app.errors import ApiError, ErrorBody
 from app.main import AppState, state_of
 from app.models import Credential, Grant, Session, Subject, User, utcnow
 from app.revocation import cut, cut_viewers
+from app.times import UtcTime
 
 router = APIRouter(tags=["sharing"])
 State = Annotated[AppState, Depends(state_of)]
@@ -42,8 +43,8 @@ class LinkOut(BaseModel):
     id: str
     session_id: str
     label: str
-    created_at: datetime
-    expires_at: datetime
+    created_at: UtcTime
+    expires_at: UtcTime
     state: str = Field(description="active, expired or revoked")
     url: str | None = Field(default=None, description="only in the answer that creates it")
 
@@ -110,7 +111,7 @@ class GrantOut(BaseModel):
     subject_code: str
     owner: str
     grantee: str
-    created_at: datetime
+    created_at: UtcTime
 
 
 def _grant_out(g: Grant, subject: Subject | None, names: dict[str, str]) -> GrantOut:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query
@@ -14,6 +13,7 @@ from app.auth import Clinician
 from app.errors import ApiError
 from app.main import AppState, state_of
 from app.models import SUBJECT_CODE_PATTERN, Subject
+from app.times import UtcTime
 
 router = APIRouter(prefix="/api/subjects", tags=["subjects"])
 State = Annotated[AppState, Depends(state_of)]
@@ -38,7 +38,7 @@ class SubjectOut(BaseModel):
     leg_length_m: float | None
     affected_side: str | None
     notes: str
-    created_at: datetime
+    created_at: UtcTime
 
 
 def _out(s: Subject) -> SubjectOut:

@@ -6,7 +6,6 @@ account revokes its sign-ins and cuts what they hold open.
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
@@ -18,6 +17,7 @@ from app.auth import Admin
 from app.errors import ApiError, ErrorBody
 from app.main import AppState, state_of
 from app.revocation import cut
+from app.times import UtcTime
 
 router = APIRouter(prefix="/api/users", tags=["users"])
 State = Annotated[AppState, Depends(state_of)]
@@ -30,8 +30,8 @@ class UserOut(BaseModel):
     username: str
     role: str
     disabled: bool
-    created_at: datetime
-    password_changed_at: datetime
+    created_at: UtcTime
+    password_changed_at: UtcTime
     password: str | None = Field(default=None, description="a generated password, shown "
                                  "only in the answer that creates the account")
 
