@@ -16,20 +16,23 @@ from typing import Any
 
 from app.credentials import valid_ids
 
-__all__ = ["CLOSE_REVOKED", "SWEEP_EVERY_S", "cut", "cut_viewers", "sweep", "sweep_forever"]
+__all__ = ["CLOSE_REVOKED", "CLOSE_WITHDRAWN", "SWEEP_EVERY_S", "cut", "cut_viewers", "sweep",
+           "sweep_forever"]
 
 log = logging.getLogger("gaitdash.auth")
 
 #: WebSocket close code for "your credential no longer holds" (4000–4999: the application's)
 CLOSE_REVOKED = 4401
+#: ... for "the sign-in holds, but this session is no longer yours to see" (a withdrawn grant)
+CLOSE_WITHDRAWN = 4403
 SWEEP_EVERY_S = 2.0
 
 
-async def _close_all(sockets: Iterable[Any], reason: str) -> int:
+async def _close_all(sockets: Iterable[Any], reason: str, code: int = CLOSE_REVOKED) -> int:
     n = 0
     for ws in sockets:
         with contextlib.suppress(Exception):  # already closing or closed
-            await ws.close(code=CLOSE_REVOKED, reason=reason)
+            await ws.close(code=code, reason=reason)
         n += 1
     return n
 
@@ -50,8 +53,15 @@ async def cut(st: Any, credential_ids: Iterable[str], reason: str = "credential 
     return viewers, sockets
 
 
-async def cut_viewers(st: Any, condition: Callable[[Any], bool]) -> int:
-    """Close the viewers meeting ``condition`` (a withdrawn grant's) and their sockets."""
+async def cut_viewers(st: Any, condition: Callable[[Any], bool], reason: str) -> int:
+    """Close the viewers meeting ``condition`` (a withdrawn grant's): their pages' sockets
+    first, with 4403 and ``reason`` (the page then says why instead of reconnecting), then
+    the viewers."""
+    if not st.viewers:
+        return 0
+    doomed = st.viewers.where(condition)
+    said = reason.encode()[:123].decode(errors="ignore")  # a close reason holds 123 bytes
+    await _close_all([ws for v in doomed for ws in list(v.sockets)], said, CLOSE_WITHDRAWN)
     return int(await asyncio.to_thread(st.viewers.close_where, condition))
 
 

@@ -137,6 +137,9 @@ class Viewer:
         self.last_seen = self.created
         self.connections = 0
         self.ever_connected = False
+        #: the page's WebSockets attached to this viewer (its proxied scene and its control),
+        #: so closing it for a reason (a withdrawn grant) can say so to the page first
+        self.sockets: set[Any] = set()
         self.closed = False
         self.t = 0.0
         self._lock = threading.Lock()
@@ -296,6 +299,10 @@ class ViewerHub:
     def of_session(self, session_id: str) -> list[Viewer]:
         with self._lock:
             return [v for v in self._viewers.values() if v.session_id == session_id]
+
+    def where(self, condition: Callable[[Viewer], bool]) -> list[Viewer]:
+        with self._lock:
+            return [v for v in self._viewers.values() if condition(v)]
 
     def close_where(self, condition: Callable[[Viewer], bool]) -> int:
         """Close every viewer meeting ``condition`` (a revoked credential's, a withdrawn

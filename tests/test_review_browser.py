@@ -312,11 +312,18 @@ def test_a_subject_shared_with_a_colleague_and_withdrawn(browser: Browser,
             "Overview", "Segments", "Agreement", "Export"]  # a grantee exports, never shares
         expect(mate.locator("#add-marker")).to_be_visible()
 
+        expect(mate.locator("#viewer-frame")).to_be_visible()  # its 3D view is open
         owner.locator("#grant-list li[data-grantee=colleague] button").click()
         expect(owner.locator("#grant-list")).to_contain_text("not shared with anyone")
-        mate.goto(srv.url + "/#/")
-        mate.reload()
+        # the colleague's open page is told at once and goes back to the list, still signed in
+        expect(mate.locator("#access-notice")).to_have_text(
+            "Access withdrawnDEMO-001 is no longer shared with you.", timeout=5000)
+        assert mate.url == srv.url + "/#/"
         expect(mate.locator("#sessions-status")).to_have_text("No sessions match.")
+        expect(mate.locator("#who")).to_contain_text("colleague")
+        mate.reload()  # said once: a reload shows the list alone
+        expect(mate.locator("#sessions-status")).to_have_text("No sessions match.")
+        expect(mate.locator("#access-notice")).to_have_count(0)
 
 
 def test_a_clinician_opening_a_review_link_is_asked_first(browser: Browser, server: Any,

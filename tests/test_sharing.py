@@ -5,8 +5,9 @@ of A carries only A's body; B's viewer and a viewer of B are refused); a link to
 live capture, streaming to its reviewer, then revoked — its live WebSocket and its 3D view's
 proxied WebSocket close with 4401 at once and the viewer is gone; a link left to expire while
 its 3D view is open (cut by the sweeper); a grant of one subject to a colleague (what it
-opens, what it does not, and its withdrawal closing the colleague's 3D view); a deleted
-session's links; the audit trail of every share.
+opens, what it does not, and its withdrawal closing the colleague's open 3D view — scene and
+control sockets with 4403 and the reason, at once, the sign-in untouched); a deleted session's
+links; the audit trail of every share and of a review link's opening.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from fusion.skeleton import BodyDimensions
 
 HEIGHTS = {"SH-A": 1.62, "SH-B": 1.91}
 REVOKED = 4401
+WITHDRAWN = 4403
 
 
 @dataclass
@@ -247,6 +249,35 @@ def test_an_expiring_link_is_cut_when_it_expires(shared: Shared) -> None:
     assert httpx.post(f"{srv.url}/api/auth/review", json={"token": token}).status_code == 401
 
 
+async def _withdrawn_while_watching(srv: ServerProcess, viewer: dict[str, Any], token: str,
+                                    admin: httpx.Client, grant_id: str
+                                    ) -> dict[str, tuple[int | None, str, float]]:
+    """The colleague's scene and control sockets open while the grant is withdrawn: how each
+    was closed (code, reason, seconds after the withdrawal)."""
+    async with websockets.connect(srv.ws_url + viewer["url"].rstrip("/"), origin=srv.url,  # type: ignore[arg-type]
+                                  subprotocols=[VISER_PROTOCOL],  # type: ignore[list-item]
+                                  additional_headers=_bearer(token), max_size=None) as vs, \
+            websockets.connect(srv.ws_url + viewer["control"], origin=srv.url,  # type: ignore[arg-type]
+                               additional_headers=_bearer(token)) as ctl:
+        await ctl.send(json.dumps({"t": 1.0}))
+        await ctl.recv()
+        t0 = time.monotonic()
+        gone = await asyncio.to_thread(admin.delete, f"/api/grants/{grant_id}")
+        assert gone.status_code == 204
+
+        async def until_closed(ws: Any) -> tuple[int | None, str, float]:
+            try:
+                while True:
+                    await ws.recv()
+            except websockets.ConnectionClosed as e:
+                return ((e.rcvd.code, e.rcvd.reason) if e.rcvd else (None, "")) + (
+                    time.monotonic() - t0,)
+
+        scene, control = await asyncio.wait_for(asyncio.gather(until_closed(vs),
+                                                               until_closed(ctl)), 10)
+    return {"scene": scene, "control": control}
+
+
 def test_a_grant_opens_one_subjects_sessions_to_a_colleague(shared: Shared) -> None:
     srv, a, b = shared.srv, shared.ids["SH-A"], shared.ids["SH-B"]
     _, carl = srv.add_user("carl")
@@ -269,12 +300,20 @@ def test_a_grant_opens_one_subjects_sessions_to_a_colleague(shared: Shared) -> N
         assert colleague.get("/api/grants").json()["received"][0]["subject_code"] == "SH-A"
         viewer = colleague.post(f"/api/sessions/{a}/viewer").json()
         assert colleague.get(viewer["url"]).status_code == 200
-        assert admin.delete(f"/api/grants/{grant.json()['id']}").status_code == 204
+        closed = asyncio.run(_withdrawn_while_watching(srv, viewer, carl, admin,
+                                                       grant.json()["id"]))
+        for which, (code, reason, after) in closed.items():  # the page is told why, at once
+            assert code == WITHDRAWN, (which, code, reason)
+            assert reason == "access withdrawn: SH-A is no longer shared with you", which
+            assert after < 1.5, (which, after)
         assert colleague.get(viewer["url"]).status_code == 404  # its 3D view closed
+        assert colleague.get("/api/auth/me").status_code == 200  # the sign-in itself holds
         assert colleague.get(f"/api/sessions/{a}").status_code == 403
     audit = subprocess.run([str(GAITDASH), "data", "audit", "--data-dir", str(srv.data_dir),
                             "--limit", "0"], capture_output=True, text=True, check=True).stdout
-    assert audit.count(" share ") >= 4  # links made and revoked, the grant and its withdrawal
+    shares = [ln for ln in audit.splitlines() if f"grant={grant.json()['id']}" in ln]
+    assert len(shares) == 2 and all(" share " in ln for ln in shares)  # given, withdrawn
+    assert "withdrawn=true" in shares[0] and "withdrawn" not in shares[1]  # newest first
 
 
 def test_deleting_a_session_revokes_its_links(shared: Shared) -> None:

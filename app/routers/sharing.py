@@ -173,7 +173,8 @@ def list_grants(st: State, who: Clinician) -> dict[str, list[GrantOut]]:
 async def withdraw_grant(grant_id: str, request: Request, st: State, who: Clinician
                          ) -> Response:
     """Withdraw a grant (its giver, or its receiver declining it); the colleague's open 3D
-    views of those sessions close."""
+    views of those sessions close, their pages' sockets with 4403 and the reason (the page
+    then says so and returns to the list; the sign-in holds)."""
     with st.db.session() as s:
         grant = s.get(Grant, grant_id)
         if grant is None:
@@ -183,8 +184,11 @@ async def withdraw_grant(grant_id: str, request: Request, st: State, who: Clinic
         owner, subject_id, grantee = grant.owner_id, grant.subject_id, grant.grantee_id
         affected = set(s.scalars(select(Session.id).where(Session.owner == owner,
                                                           Session.subject_id == subject_id)))
+        subject = s.get(Subject, subject_id)
+        code = subject.code if subject is not None else "this subject"
         s.delete(grant)
-    await cut_viewers(st, lambda v: v.principal_id == grantee and v.session_id in affected)
+    await cut_viewers(st, lambda v: v.principal_id == grantee and v.session_id in affected,
+                      f"access withdrawn: {code} is no longer shared with you")
     record(st, who, "share", None, request, grant=grant_id, subject_id=subject_id,
            grantee=grantee, withdrawn=True)
     return Response(status_code=204)

@@ -178,6 +178,7 @@ async def viser_proxy(ws: WebSocket, viewer_id: str) -> None:
         return
     await ws.accept(subprotocol=upstream.subprotocol)
     st.sockets.add(who, ws)
+    viewer.sockets.add(ws)
     viewer.connections += 1
     viewer.ever_connected = True
     decoder = msgspec.msgpack.Decoder()
@@ -217,6 +218,7 @@ async def viser_proxy(ws: WebSocket, viewer_id: str) -> None:
         viewer.connections -= 1
         viewer.last_seen = time.monotonic()
         st.sockets.remove(who, ws)
+        viewer.sockets.discard(ws)
         for task in tasks:
             task.cancel()
         # the upstream closing handshake runs on its own, so cancelling this handler cannot
@@ -240,6 +242,7 @@ async def viewer_control(ws: WebSocket, viewer_id: str) -> None:
         return
     await ws.accept()
     st.sockets.add(who, ws)
+    viewer.sockets.add(ws)
     try:
         while True:
             try:
@@ -265,6 +268,7 @@ async def viewer_control(ws: WebSocket, viewer_id: str) -> None:
         pass
     finally:
         st.sockets.remove(who, ws)
+        viewer.sockets.discard(ws)
 
 
 @router.get("/api/sessions/{session_id}/export/playback.html")

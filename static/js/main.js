@@ -10,13 +10,14 @@ import { mountAccount } from "./account.js";
 import { mountAccounts } from "./accounts.js";
 import { renderTopbar, markNav } from "./topbar.js";
 import { whoAmI, openReviewLink, signOut, watchSignIn, unwatchSignIn } from "./auth.js";
-import { current, onEnded } from "./principal.js";
+import { current, onEnded, onWithdrawn } from "./principal.js";
 import { h, clear } from "./dom.js";
 
 const REVIEW = /^#\/review\/([\w-]+)/;
 const root = document.getElementById("app");
 let teardown = null;
 let signInUp = false;  // the sign-in view is showing: a hash change keeps what was typed
+let withdrawn = null;  // why the session shown was withdrawn: said once above the list
 let settling = true;   // asking the server who this is (start, a review link): wait for it
 
 function unmount() {
@@ -59,6 +60,11 @@ function route() {
   } else if (hash === "#/" || hash === "#") {
     nav = "sessions";
     teardown = mountSessions(root);
+    if (withdrawn) {
+      root.prepend(h("div", { class: "notice warn", id: "access-notice", role: "status" },
+        h("strong", {}, "Access withdrawn"), h("p", {}, `${sentence(withdrawn)}.`)));
+      withdrawn = null;
+    }
   } else {
     root.append(h("p", { class: "pad" }, "No such page. ", h("a", { href: "#/" }, "Sessions")));
   }
@@ -146,6 +152,15 @@ async function onSignOut() {
       + "or its owner revokes it." }
     : { kind: "ok", title: "You are signed out" } });
 }
+
+// a grant withdrawn while its session is open: back to the list, which says so (the session's
+// data is no longer this account's to see; the sign-in itself holds)
+onWithdrawn((reason) => {
+  withdrawn = String(reason || "this session is no longer shared with you")
+    .replace(/^access withdrawn:\s*/, "");
+  if (location.hash.startsWith("#/session/")) location.hash = "#/";
+  else route();
+});
 
 onEnded((was, why) => {
   unwatchSignIn();

@@ -5,9 +5,13 @@
 
 /** The server closes a revoked or expired credential's WebSockets with this code. */
 export const CLOSE_REVOKED = 4401;
+/** … and a 3D view of a session no longer shared with this account (a withdrawn grant) with
+ * this one: the sign-in holds, that session does not. */
+export const CLOSE_WITHDRAWN = 4403;
 
 let me = null;
 const listeners = new Set();
+const withdrawnListeners = new Set();
 
 export function current() { return me; }
 export function setPrincipal(p) { me = p; }
@@ -29,6 +33,18 @@ export function ended(why) {
   for (const fn of [...listeners]) {
     try { fn(was, why); } catch (e) { console.warn("sign-in ended", e); }
   }
+}
+
+/** `fn(reason)` when the server withdraws access to a session this page shows. */
+export function onWithdrawn(fn) { withdrawnListeners.add(fn); return () => withdrawnListeners.delete(fn); }
+
+/** A WebSocket's close event: true (and the page told) if access to its session was withdrawn. */
+export function closedForWithdrawal(ev) {
+  if (!ev || ev.code !== CLOSE_WITHDRAWN) return false;
+  for (const fn of [...withdrawnListeners]) {
+    try { fn(ev.reason); } catch (e) { console.warn("access withdrawn", e); }
+  }
+  return true;
 }
 
 /** A WebSocket's close event: true (and the sign-in ended) if the server cut it for that. */

@@ -2,7 +2,7 @@
 // Cursor messages are coalesced: at most one in flight (the server answers each with the
 // applied time) and at most ~60 per second, so a fast scrub never queues up stale times.
 import { postJSON, deleteKeepalive } from "./api.js";
-import { closedForAuth } from "./principal.js";
+import { closedForAuth, closedForWithdrawal } from "./principal.js";
 import { stillSignedIn } from "./auth.js";
 import { h, clear } from "./dom.js";
 import { fitFrame } from "./frame_fit.js";
@@ -62,11 +62,21 @@ export class Viewer {
     ws.onclose = async (ev) => {
       if (this.ws === ws) this.ws = null;
       if (this.closed || closedForAuth(ev)) return;  // 4401: the sign-in or link has ended
+      if (closedForWithdrawal(ev)) { this._gone(ev.reason); return; }  // 4403: not shared now
       // refused at the handshake (the browser says only 1006): still signed in? a 401 here
       // ends the sign-in page-wide; otherwise the scene may be restarting
       if (!opened && !(await stillSignedIn())) return;
       if (!this.closed) setTimeout(() => this._connect(), 1000);
     };
+  }
+
+  /** The scene was closed by the server for good: say why instead of reconnecting. */
+  _gone(reason) {
+    this.info = null;  // the server already closed it: nothing to delete
+    this.close();
+    clear(this.container);
+    this.container.append(h("div", { class: "viewer-placeholder", id: "viewer-status" },
+      `3D view closed: ${reason}`));
   }
 
   setTime(t) { this.pending = t; this._flush(); }
