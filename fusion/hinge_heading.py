@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_WINDOW_S",
     "DEVIATION_FLAG_DEG",
     "HingeHeading",
+    "HingeHeadingTracker",
     "apply_heading_offset",
     "constraint_knee_angles",
     "hinge_heading_deviation_deg",
@@ -178,6 +179,77 @@ def hinge_heading_offset(q_proximal: ArrayLike, q_distal: ArrayLike, j1: ArrayLi
                         weight=np.asarray(weight, dtype=np.float64),
                         still_offset_rad=float(wrap_angle(still_offset)),
                         interpolated_share=float(1.0 - np.mean(ok)))
+
+
+class HingeHeadingTracker:
+    """The same offset ``δ`` for a stream (the live view), sample by sample and causal.
+
+    :func:`hinge_heading_offset` needs the samples after ``t``; a stream has only those before.
+    Here the window is an exponential one over the past (time constant ``window_s / 2``: the
+    same mean age as the batch window's half, so δ lags a turning field by about that), and
+    the outlier pass weighs each sample against the estimate so far instead of a first pass.
+    Chunked updates equal one update of the whole stream.
+
+    Args:
+        j1, j2: the hinge axis in the proximal / distal sensor frame (signs paired or not:
+            the still offset takes a flip out, as in the batch method).
+        still_proximal, still_distal: the two orientations (4,) at the upright still pose of
+            the chain alignment, where δ is zero by definition.
+    """
+
+    def __init__(self, j1: ArrayLike, j2: ArrayLike, still_proximal: ArrayLike,
+                 still_distal: ArrayLike, *, window_s: float = DEFAULT_WINDOW_S,
+                 outlier_deg: float = DEFAULT_OUTLIER_DEG,
+                 min_weight: float = DEFAULT_MIN_WEIGHT) -> None:
+        if window_s <= 0.0 or outlier_deg <= 0.0:
+            raise ValueError("window_s and outlier_deg must be positive")
+        self.j1 = np.asarray(j1, dtype=np.float64) / np.linalg.norm(j1)
+        self.j2 = np.asarray(j2, dtype=np.float64) / np.linalg.norm(j2)
+        z0 = self._products(np.asarray(still_proximal, dtype=np.float64).reshape(1, 4),
+                            np.asarray(still_distal, dtype=np.float64).reshape(1, 4))[0]
+        if not (np.isfinite(z0) and abs(z0) > 1e-6):
+            raise ValueError("the hinge axes are vertical at the still pose: no heading zero")
+        self.still_offset_rad = float(np.angle(z0))
+        self.tau_s = 0.5 * window_s
+        self.cutoff_rad = float(np.radians(outlier_deg))
+        self.min_weight = min_weight
+        self._sum = 0j        # Σ e^{−age/τ}·biweight·z
+        self._weight = 0.0    # Σ e^{−age/τ}·|biweight·z|
+        self._count = 0.0     # Σ e^{−age/τ}
+        self._delta = 0.0     # the last confident estimate (rad, relative to the still pose)
+
+    def _products(self, q1: FloatArray, q2: FloatArray) -> NDArray[np.complex128]:
+        z = _horizontal(q1, self.j1) * np.conj(_horizontal(q2, self.j2))
+        return np.where(np.isfinite(z), z, 0.0)
+
+    @property
+    def offset_rad(self) -> float:
+        """The newest δ (rad): 0 until the window holds enough heading information."""
+        return self._delta
+
+    def update(self, q_proximal: ArrayLike, q_distal: ArrayLike, dt_s: ArrayLike) -> FloatArray:
+        """δ after each of these samples (rad, (N,)); ``dt_s`` the time since the previous."""
+        q1 = np.asarray(q_proximal, dtype=np.float64).reshape(-1, 4)
+        q2 = np.asarray(q_distal, dtype=np.float64).reshape(-1, 4)
+        z = self._products(q1, q2)
+        decay = np.exp(-np.maximum(np.asarray(dt_s, dtype=np.float64).reshape(-1), 0.0)
+                       / self.tau_s)
+        out = np.empty(z.size)
+        c = self.cutoff_rad
+        for k in range(z.size):  # a live chunk is a few frames: a plain loop is cheapest
+            zk = complex(z[k])
+            bw = 1.0
+            if self._weight > 0.0 and zk != 0j:
+                r = float(wrap_angle(np.angle(zk) - np.angle(self._sum)))
+                bw = (1.0 - (r / c) ** 2) ** 2 if abs(r) < c else 0.0
+            a = float(decay[k])
+            self._sum = a * self._sum + bw * zk
+            self._weight = a * self._weight + bw * abs(zk)
+            self._count = a * self._count + 1.0
+            if self._count > 0.0 and self._weight / self._count >= self.min_weight:
+                self._delta = float(wrap_angle(np.angle(self._sum) - self.still_offset_rad))
+            out[k] = self._delta
+        return out
 
 
 def hinge_heading_deviation_deg(heading: HingeHeading) -> float:

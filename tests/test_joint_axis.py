@@ -10,7 +10,13 @@ import pytest
 
 from fusion import Analysis, FilterSettings, analyse_recording
 from fusion.chain import joint_angles, segment_orientations
-from fusion.hinge_heading import apply_heading_offset, constraint_knee_angles, hinge_heading_offset
+from fusion.conventions import JOINTS
+from fusion.hinge_heading import (
+    HingeHeadingTracker,
+    apply_heading_offset,
+    constraint_knee_angles,
+    hinge_heading_offset,
+)
 from fusion.joint_axis import (
     HingeAxes,
     constraint_knee_flexion,
@@ -339,6 +345,51 @@ def test_constraint_knee_angles_mutations_fail() -> None:
     rng = np.random.default_rng(2)
     e_rand = angle_rmse3(knee_angles(rng.normal(size=3), rng.normal(size=3)), truth)
     assert e_rand[2] > e_good[2] + 0.7, (e_rand, e_good)  # measured 1.84° vs 0.66°
+
+
+def _tracked_knee(an: Analysis, w: SyntheticWalk, split: int | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The right knee with the shank's heading from the causal tracker (the live view's
+    method), fed in two chunks at ``split``: (angles, δ)."""
+    assert an.alignment is not None
+    knees = constraint_knee_flexion(w.recording, still=an.alignment.still)
+    ax = knees["right_knee"].axes
+    q1, q2 = an.sensor_quat["right_thigh"], an.sensor_quat["right_shank"]
+    mid = sum(an.alignment.still) // 2
+    tracker = HingeHeadingTracker(ax.j1, ax.j2, q1[mid], q2[mid])
+    dt = np.concatenate([[0.0], np.diff(an.time_s)])
+    cut = q1.shape[0] if split is None else split
+    delta = np.concatenate([tracker.update(q1[:cut], q2[:cut], dt[:cut]),
+                            tracker.update(q1[cut:], q2[cut:], dt[cut:])])
+    quats = {"right_thigh": q1, "right_shank": apply_heading_offset(q2, delta)}
+    joint = tuple(j for j in JOINTS if j.name == "right_knee")
+    return joint_angles(segment_orientations(quats, an.alignment), joint)["right_knee"], delta
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_causal_tracker_holds_a_disturbed_knee_as_the_batch_method(seed: int) -> None:
+    """The live view's form of the method sees only the past (an exponential window, the
+    outlier weights against the estimate so far): under the 12 µT shank field its knee is
+    within 2° on all three angles (measured ≈ 0.3/0.4/0.85° on seeds 0–1) where the 9-axis
+    rotation is > 2.5° off; undisturbed it costs < 1° over the 9-axis knee; chunked updates
+    equal one update."""
+    w = session(seed, disturbed=True)
+    an = extended_analysis(seed, disturbed=True)
+    truth = w.truth.joint_angles_deg["right_knee"]
+    tracked, delta = _tracked_knee(an, w)
+    e_t = angle_rmse3(tracked, truth)
+    e9 = angle_rmse3(an.joint_angles_deg["right_knee"], truth)
+    assert np.all(e_t < 2.0) and e9[2] > 2.5 and e_t[2] < e9[2] - 2.0, (e_t, e9)
+    _, delta2 = _tracked_knee(an, w, split=int(0.4 * delta.size))
+    np.testing.assert_array_equal(delta, delta2)
+    w0, an0 = session(seed), extended_analysis(seed)
+    e_t0 = angle_rmse3(_tracked_knee(an0, w0)[0], w0.truth.joint_angles_deg["right_knee"])
+    e90 = angle_rmse3(an0.joint_angles_deg["right_knee"], w0.truth.joint_angles_deg["right_knee"])
+    assert np.all(e_t0 < e90 + 1.0), (e_t0, e90)
+    with pytest.raises(ValueError):  # a vertical axis at the still pose gives no zero
+        q = an.sensor_quat["right_thigh"][0]
+        up = rotate(quat_conjugate(q), [0.0, 0.0, 1.0])
+        HingeHeadingTracker(up, up, q, q)
 
 
 def test_constraint_knee_angles_field_is_optional() -> None:
