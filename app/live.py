@@ -48,12 +48,14 @@ class LiveSnapshot:
     frames: int = 0
     last_seq: int | None = None  # raw u16 sequence number of the newest frame fused
     mag_disturbed: list[str] = field(default_factory=list)  # segments, heading from the gyro
+    #: knee angles with the shank's heading from the hinge (once each knee's axes are known)
+    hinge_knees: dict[str, list[float]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {"tick": self.tick, "session_id": self.session_id, "time_s": self.time_s,
                 "sensors": self.sensors, "segments": self.segments, "joints": self.joints,
                 "link": self.link, "frames": self.frames, "last_seq": self.last_seq,
-                "mag_disturbed": self.mag_disturbed}
+                "mag_disturbed": self.mag_disturbed, "hinge_knees": self.hinge_knees}
 
 
 def _floats(a: Any) -> list[float]:
@@ -162,7 +164,8 @@ class LiveManager:
                 joints={k: _floats(v) for k, v in state.joint_angles_deg.items()},
                 link=self._link_health(),
                 frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq,
-                mag_disturbed=list(state.magnetically_disturbed))
+                mag_disturbed=list(state.magnetically_disturbed),
+                hinge_knees={k: _floats(v) for k, v in state.hinge_knee_angles_deg.items()})
 
     def _link_health(self) -> dict[str, Any]:
         assert self._link is not None

@@ -15,7 +15,7 @@ are orientations but no joint angles.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,14 +29,16 @@ from fusion import (
     segment_orientations,
 )
 from fusion.chain import ChainAlignment
-from fusion.conventions import GRAVITY_M_S2
+from fusion.conventions import GRAVITY_M_S2, JOINTS
 from fusion.estimate import still_field
+from fusion.hinge_heading import apply_heading_offset
 from fusion.kernel import F_MAG_DISTURBED
 from fusion.recording import ModuleSignals
 from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
 from hardware.decoded import frames_to_recording
 from hardware.frames import ConfigFrame, DataFrame, DeviceConfig, Frame
+from hardware.live_hinge import KNEES, LiveHingeKnees
 
 __all__ = ["LiveFusion", "LiveState"]
 
@@ -58,6 +60,9 @@ class LiveState:
     #: segments whose magnetometer the last chunk judged disturbed (the extended form's
     #: rejection: their heading is held by the gyro meanwhile)
     magnetically_disturbed: tuple[str, ...] = ()
+    #: knee angles with the shank's heading from the hinge instead of the magnetometer
+    #: (:mod:`hardware.live_hinge`), per knee once its axes are identified
+    hinge_knee_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
 
 
 class LiveFusion:
@@ -81,6 +86,7 @@ class LiveFusion:
         self._filters: dict[str, DoubleStageFilter] = {}
         self._last_time: dict[str, float] = {}
         self._alignment: ChainAlignment | None = None
+        self._hinge: LiveHingeKnees | None = None
         self._still_since: float | None = None
         self._still_frames: list[DataFrame] = []
         self._state = LiveState(float("nan"), {}, {}, {}, False)
@@ -149,6 +155,7 @@ class LiveFusion:
                 mag_reference=self._still_reference(sig, cal, still))
         if "pelvis" in q0 and len(q0) == len(self._filters):
             self._alignment = align_chain({s: q[None, :] for s, q in q0.items()}, (0, 1))
+            self._hinge = LiveHingeKnees(q0)
 
     def _still_reference(self, sig: ModuleSignals, cal: CalibrationRecord | None,
                          still: tuple[int, int] | None) -> tuple[float, float] | None:
@@ -202,6 +209,9 @@ class LiveFusion:
         assert self.config is not None
         frame_s = self.config.stream_divider / self.config.sample_rate_hz
         sensor: dict[str, FloatArray] = {}
+        chunk_q: dict[str, FloatArray] = {}
+        chunk_rates: dict[str, FloatArray] = {}
+        chunk_dt: dict[str, FloatArray] = {}
         disturbed: list[str] = []
         t_last = float("nan")
         for seg, sig in self._signals(frames).items():
@@ -217,9 +227,14 @@ class LiveFusion:
                             sig.mag, dt, gyr_valid=sig.gyr_valid, acc_valid=sig.acc_valid,
                             mag_valid=sig.mag_valid)
             sensor[seg] = q[-1]
+            chunk_q[seg], chunk_dt[seg] = q, dt
+            chunk_rates[seg] = sig.gyr_increment_rad / frame_s - filt.gyro_offset_rad_s
             t_last = float(sig.time_s[-1])
             if np.any(filt.diagnostics.flags & F_MAG_DISTURBED):
                 disturbed.append(seg)
+        hinge = self._hinge  # this chunk's orientations are of the filters it ran on
+        if hinge is not None:
+            hinge.push(chunk_rates, chunk_q, chunk_dt)
         if self._alignment is None:
             self._align_when_still(frames, sensor)
             if self._alignment is not None:
@@ -228,5 +243,21 @@ class LiveFusion:
                 sensor = {seg: f.state.orientation for seg, f in self._filters.items()}
         segs = segment_orientations(sensor, self._alignment) if self._alignment else {}
         angles = joint_angles(segs) if segs else {}
-        self._state = LiveState(t_last, sensor, segs, angles, True, tuple(disturbed))
+        hinge_angles = self._hinge_knees(sensor) if hinge is not None else {}
+        self._state = LiveState(t_last, sensor, segs, angles, True, tuple(disturbed),
+                                hinge_angles)
         return self._state
+
+    def _hinge_knees(self, sensor: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
+        """The knees whose hinge heading is known, the shank turned by its offset."""
+        assert self._hinge is not None and self._alignment is not None
+        out: dict[str, FloatArray] = {}
+        for knee, thigh, shank in KNEES:
+            delta = self._hinge.offsets_rad().get(knee)
+            if delta is None or thigh not in sensor or shank not in sensor:
+                continue
+            quats = {thigh: sensor[thigh][None, :],
+                     shank: apply_heading_offset(sensor[shank][None, :], [delta])}
+            joint = tuple(j for j in JOINTS if j.name == knee)
+            out[knee] = joint_angles(segment_orientations(quats, self._alignment), joint)[knee][0]
+        return out

@@ -386,6 +386,15 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
     first = newest_plotted_s()
     page.wait_for_timeout(1500)
     assert newest_plotted_s() > first + 0.5, "the rolling plots do not advance"
+    # after a few seconds of walking the knees also get their hinge-heading lines (green),
+    # the other joints never do
+    for knee in ("left_knee", "right_knee"):
+        expect(page.locator(f".live-plot[data-joint={knee}]")).to_have_attribute(
+            "data-hinge-points", re.compile(r"^[1-9]\d*$"), timeout=30_000)
+    assert page.evaluate("() => [...document.querySelectorAll('.live-plot')].map((p) => "
+                         "p.data.length)") == [3, 3, 5, 5, 3, 3]
+    expect(page.locator(".live-plot[data-joint=left_hip]")).not_to_have_attribute(
+        "data-hinge-points", re.compile(".*"))
     page.click("#live-stop")
     expect(page.locator("#live-session-link")).to_be_visible(timeout=30_000)
 

@@ -249,3 +249,80 @@ def test_the_live_view_runs_the_configured_form_and_holds_a_disturbed_shank() ->
     assert sig.mag is not None
     field = np.linalg.norm(sig.mag[:100], axis=1).mean()
     assert ref[0] == pytest.approx(field, rel=0.02)
+
+
+def _live_knees(walk_: synthetic.SyntheticWalk) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                          LiveFusion]:
+    """Stream a walk through the extended live fusion: (times, 9-axis right knee, hinge right
+    knee) over the frames that have a hinge knee, and the fusion."""
+    from fusion import FilterSettings
+
+    frames = through_the_wire(list(device_stream(walk_.recording, default_config("at"),
+                                                 loop=False)))
+    fusion = LiveFusion(cals(), FilterSettings.extended())
+    times, nine, hinge = [], [], []
+    for f in frames:
+        state = fusion.push([f])
+        if isinstance(f, DataFrame) and "right_knee" in state.hinge_knee_angles_deg:
+            times.append(state.time_s)
+            nine.append(state.joint_angles_deg["right_knee"])
+            hinge.append(state.hinge_knee_angles_deg["right_knee"])
+    return np.array(times), np.array(nine), np.array(hinge), fusion
+
+
+def test_the_live_knees_take_their_heading_from_the_hinge_too() -> None:
+    """The live view's hinge knee (axes identified from the first 3 s of walking, then the
+    causal tracker): with the default 12 µT field at the right shank — one the norm/dip test
+    cannot see — its knee is within 2° on all three angles where the live 9-axis rotation is
+    ≈ 6° off; undisturbed it costs < 2° of rotation (measured +1.4°: only 3 s of motion for
+    the axes). Both knees get one, from the same frames."""
+    from fusion.synthetic import MagDisturbance
+
+    disturbed = synthetic.walk(0, "clean", mag_disturbance=MagDisturbance(module="M6"))
+    times, nine, hinge, fusion = _live_knees(disturbed)
+    walk_start = disturbed.events.still_end_s
+    assert times.size and times[0] < walk_start + 3.5, "the axes should be known after 3 s"
+    truth = disturbed.truth.joint_angles_deg["right_knee"][sample_index(times)]
+    e9 = np.sqrt(np.mean((nine - truth) ** 2, axis=0))
+    eh = np.sqrt(np.mean((hinge - truth) ** 2, axis=0))
+    assert np.all(eh < 2.0) and e9[2] > 4.0 and eh[2] < e9[2] - 2.0, (eh, e9)
+    assert set(fusion.state.hinge_knee_angles_deg) == {"left_knee", "right_knee"}
+    times0, nine0, hinge0, _ = _live_knees(walk())
+    truth0 = walk().truth.joint_angles_deg["right_knee"][sample_index(times0)]
+    e90 = np.sqrt(np.mean((nine0 - truth0) ** 2, axis=0))
+    eh0 = np.sqrt(np.mean((hinge0 - truth0) ** 2, axis=0))
+    assert np.all(eh0 < e90 + 2.0), (eh0, e90)
+
+
+def test_live_hinge_knees_wait_for_motion_and_keep_only_moving_samples() -> None:
+    """Standing keeps no rates for the axes (nothing grows while the patient stands); a leg
+    swinging about one axis yields its axes after ``axis_motion_s`` of motion; a knee whose
+    hinge gives no heading zero (its axis vertical at the still pose) is given up, and the
+    other knee goes on."""
+    from hardware.live_hinge import LiveHingeKnees
+
+    still_pose = {s: np.array([1.0, 0.0, 0.0, 0.0]) for s in ("left_thigh", "left_shank")}
+    # the right leg "stood" with its sensors' y axis vertical: no heading zero for that hinge
+    still_pose |= {s: np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])
+                   for s in ("right_thigh", "right_shank")}
+    knees = LiveHingeKnees(still_pose, axis_motion_s=1.0)
+    n = 400  # 10 s at 40 Hz
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    dt = np.full(n, 0.025)
+    rest = np.zeros((n, 3))
+    segs = ("left_thigh", "left_shank", "right_thigh", "right_shank")
+    knees.push({s: rest for s in segs}, {s: q for s in segs}, {s: dt for s in segs})
+    assert knees.buffered_samples() == {"left_knee": 0, "right_knee": 0}
+    assert knees.offsets_rad() == {}
+    t = np.arange(n) * 0.025
+    swing = np.zeros((n, 3))
+    swing[:, 1] = 2.0 * np.sin(2 * np.pi * t)  # a hinge about y, both segments
+    shank = swing.copy()
+    shank[:, 1] *= 1.7
+    rates = {"left_thigh": swing, "left_shank": shank,
+             "right_thigh": swing, "right_shank": shank}
+    knees.push(rates, {s: q for s in segs}, {s: dt for s in segs})
+    assert set(knees.offsets_rad()) == {"left_knee"}  # the right one is given up …
+    assert knees.buffered_samples() == {}  # … and keeps nothing
+    knees.push(rates, {s: q for s in segs}, {s: dt for s in segs})
+    assert set(knees.offsets_rad()) == {"left_knee"}

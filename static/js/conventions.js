@@ -37,6 +37,9 @@ export const COLUMN_NEGATIVE = {
 };
 // The three angles of one joint share the side colour; line style tells them apart.
 export const COLUMN_DASH = ["solid", "dash", "dot"];
+// The knees by the hinge constraint (no magnetometer for the shank's heading), thin, beside
+// the 9-axis lines: the Overview's recorded plots and the live view's.
+export const HINGE_COLOUR = "#2f855a";
 
 export function sideOf(name) {
   if (name.startsWith("left")) return "left";

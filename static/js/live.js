@@ -5,7 +5,7 @@
 import { getJSON, postJSON } from "./api.js";
 import { closedForAuth } from "./principal.js";
 import { h } from "./dom.js";
-import { JOINTS, COLUMN_LABEL, COLUMN_DASH, MODULE_OF, colourOf, columnsOf, label, jointTitle } from "./conventions.js";
+import { JOINTS, COLUMN_LABEL, COLUMN_DASH, HINGE_COLOUR, MODULE_OF, colourOf, columnsOf, label, jointTitle } from "./conventions.js";
 import { draw, timeLayout, purge, isDrawn } from "./plots.js";
 import { Viewer } from "./viewer.js";
 import { renderCheck, calibrationOffer, modulesToCalibrate } from "./live_check.js";
@@ -69,7 +69,10 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   const plotNote = h("p", { class: "muted small", id: "live-plot-note" });
   const lineKey = h("p", { class: "line-key", title: `the last ${WINDOW_S} s, degrees` },
     h("span", { class: "key solid" }), "flexion / dorsiflexion ", h("span", { class: "key dash" }),
-    "adduction / inversion ", h("span", { class: "key dot" }), "int. rotation");
+    "adduction / inversion ", h("span", { class: "key dot" }), "int. rotation ",
+    h("span", { class: "key hinge", title: "adduction and rotation with the shank's heading "
+      + "relative to the thigh from the knee's hinge instead of the magnetometer (after the "
+      + "first seconds of walking)" }), "knee, heading from the hinge");
 
   root.append(h("div", { class: `page live-page${watch ? " watching" : ""}` },
     link,
@@ -147,11 +150,17 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   }
 
   // ---- rolling plots: batched extendTraces at 10 Hz, maxPoints keeps the last 10 s
+  // the knees' adduction and rotation with the heading from the hinge: traces 3 and 4
+  const isKnee = (j) => j.endsWith("_knee");
+  const HINGE_COLUMNS = [1, 2];
   async function initPlots() {
-    await Promise.all(JOINTS.map((j) => draw(plots[j], columnsOf(j).map((c, i) => ({
+    await Promise.all(JOINTS.map((j) => draw(plots[j], [...columnsOf(j).map((c, i) => ({
       type: "scatter", mode: "lines", x: [], y: [], name: COLUMN_LABEL[c],
       line: { color: colourOf(j), width: i === 0 ? 2 : 1.4, dash: COLUMN_DASH[i] },
-      hovertemplate: "%{y:.1f}°" })), { ...timeLayout({ xTitle: j.endsWith("ankle") ? "time (s)" : "",
+      hovertemplate: "%{y:.1f}°" })), ...(isKnee(j) ? HINGE_COLUMNS.map((i) => ({
+      type: "scatter", mode: "lines", x: [], y: [], name: `${COLUMN_LABEL[columnsOf(j)[i]]}, heading from the hinge`,
+      line: { color: HINGE_COLOUR, width: 1.2, dash: COLUMN_DASH[i] }, hovertemplate: "%{y:.1f}°" })) : [])],
+    { ...timeLayout({ xTitle: j.endsWith("ankle") ? "time (s)" : "",
       range: [0, WINDOW_S], height: undefined }), shapes: [] })));
   }
   let pointCount = 0;
@@ -177,10 +186,23 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       const cols = columnsOf(j);
       const x = cols.map(() => msgs.map((m) => m.time_s));
       const y = cols.map((_, i) => msgs.map((m) => (m.joints[j] ? m.joints[j][i] : null)));
-      window.Plotly.extendTraces(plots[j], { x, y }, cols.map((_, i) => i), MAX_POINTS);
+      const traces = cols.map((_, i) => i);
+      if (isKnee(j)) {  // null until the knee's hinge axes are known: no line yet
+        for (const [k, i] of HINGE_COLUMNS.entries()) {
+          x.push(msgs.map((m) => m.time_s));
+          y.push(msgs.map((m) => (m.hinge_knees && m.hinge_knees[j] ? m.hinge_knees[j][i] : null)));
+          traces.push(cols.length + k);
+        }
+      }
+      window.Plotly.extendTraces(plots[j], { x, y }, traces, MAX_POINTS);
       // always exactly the last 10 s, whatever the points' spacing
       window.Plotly.relayout(plots[j], { "xaxis.range": [tEnd - WINDOW_S, tEnd] });
       plots[j].dataset.points = String(pointCount * cols.length);
+      if (isKnee(j)) {  // how many hinge points the plot holds now (the last 10 s)
+        const d = plots[j].data;
+        plots[j].dataset.hingePoints = String(HINGE_COLUMNS.reduce((n, _, k) =>
+          n + d[cols.length + k].y.filter((v) => v !== null && v !== undefined).length, 0));
+      }
     }
     plotNote.textContent = "";
   }

@@ -1,16 +1,13 @@
 // Overview: "how does this patient walk?" — the 3D model beside the six joints (rows hip /
 // knee / ankle, columns Left / Right) and the numeric value of every joint angle at the cursor.
 import { h } from "./dom.js";
-import { JOINT_KINDS, JOINTS, COLUMN_LABEL, COLUMN_DASH, colourOf, columnsOf, label, sideOf, fmt,
+import { JOINT_KINDS, JOINTS, COLUMN_LABEL, COLUMN_DASH, HINGE_COLOUR, colourOf, columnsOf, label, sideOf, fmt,
   jointAngles, jointTitle } from "./conventions.js";
 import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, valueAt, purge, isDrawn, timeShapes }
   from "./plots.js";
 import { Viewer, viewerToggles } from "./viewer.js";
 import { debounce } from "./dom.js";
 import { SeriesSource } from "./series.js";
-
-//: the knees' magnetometer-free flexion (hinge constraint) is drawn in this colour, thin
-const HINGE_COLOUR = "#2f855a";
 
 export function overviewTab(ctx) {
   const { id, pb, joints } = ctx;
