@@ -70,9 +70,11 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   const lineKey = h("p", { class: "line-key", title: `the last ${WINDOW_S} s, degrees` },
     h("span", { class: "key solid" }), "flexion / dorsiflexion ", h("span", { class: "key dash" }),
     "adduction / inversion ", h("span", { class: "key dot" }), "int. rotation ",
-    h("span", { class: "key hinge", title: "adduction and rotation with the shank's heading "
-      + "relative to the thigh from the knee's hinge instead of the magnetometer (after the "
-      + "first seconds of walking)" }), "knee, heading from the hinge");
+    h("span", { class: "key-pair", title: "green, knees only: adduction and rotation with the "
+      + "shank's heading relative to the thigh from the knee's hinge instead of the "
+      + "magnetometer (from the first seconds of walking on). Where they part from the "
+      + "coloured lines, suspect the field." },
+    h("span", { class: "key hinge" }), "knee, heading from the hinge"));
 
   root.append(h("div", { class: `page live-page${watch ? " watching" : ""}` },
     link,
