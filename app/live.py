@@ -50,12 +50,15 @@ class LiveSnapshot:
     mag_disturbed: list[str] = field(default_factory=list)  # segments, heading from the gyro
     #: knee angles with the shank's heading from the hinge (once each knee's axes are known)
     hinge_knees: dict[str, list[float]] = field(default_factory=dict)
+    gyro_saturated: list[str] = field(default_factory=list)  # segments clipping (≤ 3 s ago)
+    gyro_range_dps: int | None = None  # the suit's configured gyro range
 
     def to_json(self) -> dict[str, Any]:
         return {"tick": self.tick, "session_id": self.session_id, "time_s": self.time_s,
                 "sensors": self.sensors, "segments": self.segments, "joints": self.joints,
                 "link": self.link, "frames": self.frames, "last_seq": self.last_seq,
-                "mag_disturbed": self.mag_disturbed, "hinge_knees": self.hinge_knees}
+                "mag_disturbed": self.mag_disturbed, "hinge_knees": self.hinge_knees,
+                "gyro_saturated": self.gyro_saturated, "gyro_range_dps": self.gyro_range_dps}
 
 
 def _floats(a: Any) -> list[float]:
@@ -165,7 +168,10 @@ class LiveManager:
                 link=self._link_health(),
                 frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq,
                 mag_disturbed=list(state.magnetically_disturbed),
-                hinge_knees={k: _floats(v) for k, v in state.hinge_knee_angles_deg.items()})
+                hinge_knees={k: _floats(v) for k, v in state.hinge_knee_angles_deg.items()},
+                gyro_saturated=list(state.gyro_saturated),
+                gyro_range_dps=None if self._fusion.config is None
+                else int(self._fusion.config.gyro_range_dps))
 
     def _link_health(self) -> dict[str, Any]:
         assert self._link is not None

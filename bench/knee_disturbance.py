@@ -6,6 +6,7 @@ Usage (from the repository root)::
     python -m bench.knee_disturbance --seeds 0 --profiles clean --strengths 0,12,30
     python -m bench.knee_disturbance --window 2 --knee left_knee
     python -m bench.knee_disturbance --timing                  # + cost on a 10-minute recording
+    python -m bench.knee_disturbance --live                    # + the live view's two knees
 
 Per profile, seed and disturbance strength (µT; 0 = undisturbed; the field is the default
 :class:`fusion.synthetic.MagDisturbance`: horizontal, 60–120° off north, at M6 = right shank,
@@ -19,6 +20,11 @@ whole recording, as :func:`bench.synthetic.angle_rmse`) vs truth for
   shank's heading relative to the thigh from the hinge constraint (:mod:`fusion.hinge_heading`);
 - ``hinge 6ax``: the same method on 6-axis orientations of thigh and shank (the same filter
   without magnetometer), turned once onto the 9-axis heading over the still period.
+
+``--live`` adds the live view's knees: each walk as the suit streams it (40 Hz LIVE frames
+through the wire encoding and :class:`hardware.live.LiveFusion`, extended form), ``live
+9-axis`` and ``live hinge`` (axes from the first seconds of walking, the causal tracker),
+over the frames that have a hinge knee.
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ from fusion.rotations import FloatArray
 PROFILES: tuple[str, ...] = ("clean", "paper_hardware")
 STRENGTHS_UT: tuple[float, ...] = (0.0, 12.0, 30.0)
 METHODS: tuple[str, ...] = ("9-axis", "hinge 9ax", "hinge 6ax")
+LIVE_METHODS: tuple[str, ...] = ("live 9-axis", "live hinge")
 _KNEE_SEGMENTS = {"left_knee": ("left_thigh", "left_shank"),
                   "right_knee": ("right_thigh", "right_shank")}
 
@@ -104,15 +111,44 @@ def evaluate(profile: str, seed: int, strength_ut: float, knee: str, window_s: f
     return Case(profile, seed, strength_ut, rmse)
 
 
-def format_table(cases: Sequence[Case], knee: str) -> str:
-    cells = "  ".join(f"{m:^17}" for m in METHODS)
-    sub = "  ".join(f"{'flex':>5} {'add':>5} {'rot':>5}" for _ in METHODS)
+def evaluate_live(profile: str, seed: int, strength_ut: float, knee: str,
+                  settings: FilterSettings) -> Case:
+    """The walk streamed as the suit sends it, through the live fusion."""
+    from hardware.device import default_config, device_stream
+    from hardware.frames import DataFrame
+    from hardware.live import LiveFusion
+    from hardware.protocol import FrameDecoder, encode_frame
+
+    dist = synthetic.MagDisturbance(strength_ut=strength_ut) if strength_ut > 0 else None
+    walk = synthetic.walk(seed=seed, profile=profile, mag_disturbance=dist)
+    wire = b"".join(encode_frame(f) for f in device_stream(walk.recording,
+                                                           default_config("at"), loop=False))
+    fusion = LiveFusion(synthetic.suit_calibrations(seed, profile), settings)
+    times, nine, hinge = [], [], []
+    for frame in FrameDecoder().feed(wire):
+        state = fusion.push([frame])
+        if isinstance(frame, DataFrame) and knee in state.hinge_knee_angles_deg:
+            times.append(state.time_s)
+            nine.append(state.joint_angles_deg[knee])
+            hinge.append(state.hinge_knee_angles_deg[knee])
+    if not times:
+        raise RuntimeError(f"{profile} seed {seed}: the live view never had a hinge {knee}")
+    idx = np.searchsorted(np.round(walk.time_s, 6), np.round(np.array(times), 6))
+    truth = walk.truth.joint_angles_deg[knee][idx]
+    return Case(profile, seed, strength_ut, {"live 9-axis": angle_rmse(np.array(nine), truth),
+                                             "live hinge": angle_rmse(np.array(hinge), truth)})
+
+
+def format_table(cases: Sequence[Case], knee: str,
+                 methods: Sequence[str] = METHODS) -> str:
+    cells = "  ".join(f"{m:^17}" for m in methods)
+    sub = "  ".join(f"{'flex':>5} {'add':>5} {'rot':>5}" for _ in methods)
     head = f"{'profile':<15} {'seed':>4} {'µT':>4}   {cells}"
     lines = [f"{knee} RMSE vs truth (deg): flexion, adduction, internal rotation", head,
              f"{'':<15} {'':>4} {'':>4}   {sub}", "-" * len(head)]
 
     def row(label: str, seed: str, strength: str, vals: dict[str, FloatArray]) -> str:
-        body = "  ".join(" ".join(f"{x:5.2f}" for x in vals[m]) for m in METHODS)
+        body = "  ".join(" ".join(f"{x:5.2f}" for x in vals[m]) for m in methods)
         return f"{label:<15} {seed:>4} {strength:>4}   {body}"
 
     for c in cases:
@@ -121,7 +157,7 @@ def format_table(cases: Sequence[Case], knee: str) -> str:
     lines.append("-" * len(head))
     for profile, strength in groups:
         sel = [c for c in cases if (c.profile, c.strength_ut) == (profile, strength)]
-        mean = {m: np.mean([c.rmse[m] for c in sel], axis=0) for m in METHODS}
+        mean = {m: np.mean([c.rmse[m] for c in sel], axis=0) for m in methods}
         lines.append(row(profile, "mean", f"{strength:g}", mean))
     return "\n".join(lines)
 
@@ -168,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--knee", default="right_knee", choices=sorted(_KNEE_SEGMENTS))
     p.add_argument("--window", type=float, default=DEFAULT_WINDOW_S,
                    help=f"heading-offset window in s (default {DEFAULT_WINDOW_S:g})")
+    p.add_argument("--live", action="store_true",
+                   help="also stream each walk through the live fusion (live 9-axis / hinge)")
     p.add_argument("--timing", action="store_true",
                    help="also time the analysis of a 10-minute recording with / without")
     return p
@@ -193,6 +231,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print()
     print(format_table(cases, args.knee))
     print(f"\n{len(cases)} walks, {time.perf_counter() - t0:.1f} s wall")
+    if args.live:
+        live = [evaluate_live(p, s, f, args.knee, settings)
+                for p in profiles for s in seeds for f in strengths]
+        print("\nthe live view (40 Hz LIVE stream), over the frames that have a hinge knee")
+        print(format_table(live, args.knee, LIVE_METHODS))
     if args.timing:
         print(timing(600.0, settings))
     return 0

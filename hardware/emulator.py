@@ -60,6 +60,10 @@ if TYPE_CHECKING:
 
 #: Bits per byte on the UART (8N1: start, 8 data, stop).
 BITS_PER_BYTE: Final = 10
+#: the paper's MPU-6050 settings (section 2): what ``profile="paper_hardware"`` announces
+PAPER_GYRO_RANGE_DPS: Final = 250
+PAPER_ACCEL_RANGE_G: Final = 2
+PAPER_DLPF_CFG: Final = 6  # 5 Hz
 #: Source address the emulated suit radio uses in API mode (16-bit, RX packet 0x81).
 SUITE_SOURCE_ADDRESS: Final = 0x0001
 _API_START: Final = b"\x7e"
@@ -281,7 +285,12 @@ class Emulator:
         self.byte_rate = self.baudrate / BITS_PER_BYTE
         self.duration_s = duration_s
         self.chunk_bytes = max(1, int(chunk_bytes))
-        self.config = default_config(mode)
+        # the chip the recording came from: the paper's profile clipped at ±250 °/s and ±2 g
+        # behind a 5 Hz DLPF, and the configuration the suit announces must say so
+        self.config = (default_config(mode, gyro_range_dps=PAPER_GYRO_RANGE_DPS,
+                                      accel_range_g=PAPER_ACCEL_RANGE_G,
+                                      dlpf_cfg=PAPER_DLPF_CFG)
+                       if profile == "paper_hardware" else default_config(mode))
         self.frame_rate_hz = float(self.config.frame_rate_hz)
         self.register = register
         self._injector = FaultInjector(self.faults, self.seed, mode)

@@ -46,6 +46,9 @@ __all__ = ["LiveFusion", "LiveState"]
 STILL_GYRO_RAD_S = 0.1
 #: … and specific force within this of gravity (quiet standing sways far less)
 STILL_ACC_M_S2 = 0.5
+#: a module whose gyro clipped within this many seconds is reported as saturating (a stride
+#: clips once or twice: the flag must outlast the gap between swings to be read)
+SATURATION_HOLD_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,10 @@ class LiveState:
     #: knee angles with the shank's heading from the hinge instead of the magnetometer
     #: (:mod:`hardware.live_hinge`), per knee once its axes are identified
     hinge_knee_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
+    #: segments whose gyro clipped at its range within the last ``SATURATION_HOLD_S``: their
+    #: LIVE increments lost rotation, which no live filter recovers (the joints below them
+    #: are unreliable until the next stance re-levels them)
+    gyro_saturated: tuple[str, ...] = ()
 
 
 class LiveFusion:
@@ -74,10 +81,12 @@ class LiveFusion:
             configured form, the extended one unless ``GAITDASH_FILTER=paper``);
             ``gyro_samples`` is forced to ``"interval_mean"`` (LIVE frames carry increments).
         settle_s: how much of the stream's start is used for the offset and alignment.
+        saturation_hold_s: how long a module whose gyro clipped stays reported as saturating.
     """
 
     def __init__(self, calibrations: Mapping[str, CalibrationRecord] | None = None,
-                 settings: FilterSettings | None = None, *, settle_s: float = 1.0) -> None:
+                 settings: FilterSettings | None = None, *, settle_s: float = 1.0,
+                 saturation_hold_s: float = SATURATION_HOLD_S) -> None:
         self.settings = replace(settings or FilterSettings(), gyro_samples="interval_mean")
         self.calibrations = dict(calibrations or {})
         self.settle_s = settle_s
@@ -87,6 +96,8 @@ class LiveFusion:
         self._last_time: dict[str, float] = {}
         self._alignment: ChainAlignment | None = None
         self._hinge: LiveHingeKnees | None = None
+        self._saturated_at: dict[str, float] = {}
+        self.saturation_hold_s = saturation_hold_s
         self._still_since: float | None = None
         self._still_frames: list[DataFrame] = []
         self._state = LiveState(float("nan"), {}, {}, {}, False)
@@ -230,6 +241,8 @@ class LiveFusion:
             chunk_q[seg], chunk_dt[seg] = q, dt
             chunk_rates[seg] = sig.gyr_increment_rad / frame_s - filt.gyro_offset_rad_s
             t_last = float(sig.time_s[-1])
+            if sig.gyr_valid is not None and not np.all(sig.gyr_valid):
+                self._saturated_at[seg] = float(sig.time_s[~sig.gyr_valid][-1])
             if np.any(filt.diagnostics.flags & F_MAG_DISTURBED):
                 disturbed.append(seg)
         hinge = self._hinge  # this chunk's orientations are of the filters it ran on
@@ -244,8 +257,10 @@ class LiveFusion:
         segs = segment_orientations(sensor, self._alignment) if self._alignment else {}
         angles = joint_angles(segs) if segs else {}
         hinge_angles = self._hinge_knees(sensor) if hinge is not None else {}
+        saturated = tuple(seg for seg, t in self._saturated_at.items()
+                          if t_last - t <= self.saturation_hold_s)
         self._state = LiveState(t_last, sensor, segs, angles, True, tuple(disturbed),
-                                hinge_angles)
+                                hinge_angles, saturated)
         return self._state
 
     def _hinge_knees(self, sensor: Mapping[str, FloatArray]) -> dict[str, FloatArray]:

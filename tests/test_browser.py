@@ -650,6 +650,37 @@ def test_the_live_view_says_which_module_is_magnetically_disturbed(
         emu.stop()
 
 
+def test_the_live_view_says_which_gyro_clips(browser: Browser, tmp_path: Path,
+                                            shots: Path) -> None:
+    """The suit as the paper built it (±250 °/s, ±2 g, 5 Hz DLPF): normal gait clips the
+    shank and foot gyros in every swing, the live joint angles below them are then off by
+    tens of degrees, and the link bar says so, naming the range; standing, it says nothing."""
+    from hardware.emulator import Emulator
+
+    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False,
+                   profile="paper_hardware")
+    emu.start()
+    context = browser.new_context(viewport={"width": 1366, "height": 768})
+    page = context.new_page()
+    try:
+        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv:
+            sign_in(context, *as_admin(srv))
+            page.goto(f"{srv.url}/#/live")
+            page.click("#live-connect")
+            expect(page.locator("#live-link")).to_contain_text("OK", timeout=20_000)
+            expect(page.locator("#live-saturation")).to_have_count(0)  # the still start
+            sat = page.locator("#live-saturation")
+            expect(sat).to_contain_text("Right shank", timeout=40_000)
+            expect(sat).to_contain_text("gyro saturated")
+            expect(sat).to_contain_text("clips at ±250 °/s: joint angles unreliable")
+            assert "Pelvis" not in sat.inner_text()
+            _shot(page, shots, "live-gyro-saturation")
+            page.click("#live-stop")
+    finally:
+        context.close()
+        emu.stop()
+
+
 def test_a_field_turned_at_the_shank_is_flagged_by_the_knee_hinge(
         browser: Browser, tmp_path: Path, shots: Path) -> None:
     """An upload of the walk with the lab's 12 µT field at the right shank — a field that

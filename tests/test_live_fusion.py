@@ -326,3 +326,33 @@ def test_live_hinge_knees_wait_for_motion_and_keep_only_moving_samples() -> None
     assert knees.buffered_samples() == {}  # … and keeps nothing
     knees.push(rates, {s: q for s in segs}, {s: dt for s in segs})
     assert set(knees.offsets_rad()) == {"left_knee"}
+
+
+def test_a_clipping_gyro_is_reported_while_it_clips() -> None:
+    """The paper's ±250 °/s gyro clips at the shank and foot in every swing; their LIVE
+    increments then carry less rotation than there was, which no live filter gets back. The
+    live state names those segments while they clip (held a little, so a stride's two
+    clipped swings read as one warning) and forgets them at rest; the pelvis never clips."""
+    paper = synthetic.walk(0, "paper_hardware")
+    frames = through_the_wire(list(device_stream(paper.recording, default_config("at"),
+                                                 loop=False)))
+    fusion = LiveFusion(synthetic.suit_calibrations(0, "paper_hardware"),
+                        saturation_hold_s=0.5)
+    seen: set[str] = set()
+    at_rest_before, at_rest_after = set(), set()
+    walk_start, walk_end = paper.events.still_end_s, paper.events.walk_end_s
+    for f in frames:
+        state = fusion.push([f])
+        if not isinstance(f, DataFrame) or not np.isfinite(state.time_s):
+            continue
+        seen |= set(state.gyro_saturated)
+        if state.time_s < walk_start - 0.5:
+            at_rest_before |= set(state.gyro_saturated)
+        if state.time_s > walk_end + 1.0:
+            at_rest_after |= set(state.gyro_saturated)
+    assert {"right_shank", "left_shank"} <= seen and "pelvis" not in seen, seen
+    assert not at_rest_before and not at_rest_after, (at_rest_before, at_rest_after)
+    clean = LiveFusion(cals())
+    for f in through_the_wire(list(device_stream(walk().recording, default_config("at"),
+                                                 loop=False))):
+        assert not clean.push([f]).gyro_saturated  # ±2000 °/s: nothing clips

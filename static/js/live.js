@@ -26,6 +26,8 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   let lastFrames = -1;
   let lastLink = null;
   let magDisturbed = [];  // segments whose heading the gyro holds (the extended form's rejection)
+  let gyroSaturated = [];  // segments whose gyro clipped at its range in the last seconds
+  let gyroRange = null;
   let lastTick = -1;
   let buffer = [];
   let viewer = null;
@@ -102,6 +104,7 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       item("dropped frames", l.dropped_frames ?? "—"), item("CRC errors", l.crc_errors ?? "—"),
       item("reconnects", l.reconnects ?? "—"),
       running ? magneticItem() : null,
+      running && gyroSaturated.length ? saturationItem() : null,
       lost && silent && lastMsg ? item("no data for", `${((performance.now() - lastMsg) / 1000).toFixed(1)} s`) : null,
     ].filter(Boolean));
   }
@@ -121,6 +124,18 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
     h("span", { class: "muted" }, "magnetic field "), parts.length ? parts.join("; ") : "undisturbed");
   }
 
+  // a clipped gyro loses rotation the live filter cannot get back: the joints below that
+  // segment are off (tens of degrees on a ±250 °/s shank in a brisk swing) until a stance
+  function saturationItem() {
+    const range = gyroRange ? `±${gyroRange} °/s` : "its range";
+    return h("span", { class: "link-item mag-warn", id: "live-saturation",
+      title: `the gyro clipped at ${range}: the rotation beyond it is lost, so the joint angles `
+        + "below these segments are unreliable while it lasts (an attached full-rate recording "
+        + "is re-estimated in the session's analysis; for gait use ±500 °/s or more)" },
+    h("span", { class: "muted" }, "gyro saturated "),
+    `${gyroSaturated.map(label).join(", ")} (clips at ${range}: joint angles unreliable)`);
+  }
+
   // ---- WebSocket: ack every message, or the server sends no more
   function openSocket() {
     if (!alive) return;
@@ -136,6 +151,8 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       if (m.frames !== lastFrames) { lastFrames = m.frames; lastMsg = performance.now(); }
       lastLink = m.link;
       magDisturbed = Array.isArray(m.mag_disturbed) ? m.mag_disturbed : [];
+      gyroSaturated = Array.isArray(m.gyro_saturated) ? m.gyro_saturated : [];
+      gyroRange = m.gyro_range_dps || null;
       if (m.session_id) sessionId = m.session_id;
       // a new capture starts a new picture (the first messages may still carry the old one)
       if (m.session_id !== plotSession) { plotSession = m.session_id; buffer = []; resetPlots(); }
