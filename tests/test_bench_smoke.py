@@ -14,7 +14,16 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # bench/ is not an installed package
     sys.path.insert(0, str(ROOT))
 
-from bench import accuracy, broad, peers, synthetic, throughput, tune, xsens_agreement  # noqa: E402
+from bench import (  # noqa: E402
+    accuracy,
+    broad,
+    knee_disturbance,
+    peers,
+    synthetic,
+    throughput,
+    tune,
+    xsens_agreement,
+)
 from bench._common import filter_available, vary_settings  # noqa: E402
 from fusion.rotations import (  # noqa: E402
     quat_about_z,
@@ -260,3 +269,15 @@ def test_viewer_bench_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert viewer.main(["--seconds", "0.5"]) == 0
     out = capsys.readouterr().out
     assert "per extra viewer: gaitdash" in out and "bare viser" in out
+
+
+def test_knee_disturbance_main_with_the_live_view(capsys: pytest.CaptureFixture[str]) -> None:
+    assert knee_disturbance.main(["--seeds", "0", "--profiles", "clean", "--strengths", "12",
+                                  "--live"]) == 0
+    out = capsys.readouterr().out
+    assert "hinge 9ax" in out and "live hinge" in out and "live 9-axis" in out
+    live = [ln for ln in out.splitlines() if ln.startswith("clean") and " 0   12" in ln]
+    assert len(live) == 2  # the batch row and the live row of seed 0
+    rot_live_nine, rot_live_hinge = (float(x) for x in live[1].split()[5::3])
+    assert rot_live_hinge < rot_live_nine  # the live hinge knee holds the turned field
+    assert knee_disturbance.main(["--profiles", "nope"]) == 2
