@@ -21,7 +21,7 @@ import os
 import re
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -584,34 +584,51 @@ def test_screenshots_of_every_view(browser: Browser, server: Any, shots: Path,
         context.close()
 
 
+@contextlib.contextmanager
+def _live_page_on_an_emulated_suit(browser: Browser, tmp_path: Path,
+                                   prepare: Callable[[ServerProcess], None] | None = None,
+                                   **emulator: Any) -> Iterator[tuple[Page, Any]]:
+    """A server whose live source is an emulated suit on a pty, and a signed-in page on its
+    Live view, connected: (page, emulator). ``prepare(server)`` runs before the sign-in."""
+    from hardware.emulator import Emulator
+
+    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False, **emulator)
+    emu.start()
+    context = browser.new_context(viewport={"width": 1366, "height": 768})
+    page = context.new_page()
+    try:
+        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv:
+            if prepare is not None:
+                prepare(srv)
+            sign_in(context, *as_admin(srv))
+            page.goto(f"{srv.url}/#/live")
+            page.click("#live-connect")
+            yield page, emu
+            page.click("#live-stop")
+    finally:
+        context.close()
+        emu.stop()
+
+
 def test_a_dropped_link_is_shown_not_hidden(browser: Browser, tmp_path: Path,
                                             shots: Path) -> None:
     """The suit's radio goes away mid-capture (the emulator's pty closes): the live view says
     LINK LOST in red; when the suit comes back the link recovers by itself."""
     from hardware.emulator import Emulator
 
-    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False)
-    emu.start()
-    context = browser.new_context(viewport={"width": 1366, "height": 768})
-    page = context.new_page()
-    try:
-        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv:
-            sign_in(context, *as_admin(srv))
-            page.goto(f"{srv.url}/#/live")
-            page.click("#live-connect")
-            expect(page.locator("#live-link")).to_contain_text("LINK OK", timeout=20_000)
-            emu.stop()
-            expect(page.locator("#live-link")).to_contain_text("LINK LOST", timeout=15_000)
-            colour = page.locator("#live-link").evaluate(
-                "el => getComputedStyle(el).backgroundColor")
-            _shot(page, shots, "live-link-lost")
-            emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False)
-            emu.start()
-            expect(page.locator("#live-link")).to_contain_text("LINK OK", timeout=30_000)
-            page.click("#live-stop")
-    finally:
-        context.close()
+    with _live_page_on_an_emulated_suit(browser, tmp_path) as (page, emu):
+        expect(page.locator("#live-link")).to_contain_text("LINK OK", timeout=20_000)
         emu.stop()
+        expect(page.locator("#live-link")).to_contain_text("LINK LOST", timeout=15_000)
+        colour = page.locator("#live-link").evaluate(
+            "el => getComputedStyle(el).backgroundColor")
+        _shot(page, shots, "live-link-lost")
+        back = Emulator(mode="at", link=tmp_path / "suit.tty", register=False)
+        back.start()
+        try:
+            expect(page.locator("#live-link")).to_contain_text("LINK OK", timeout=30_000)
+        finally:
+            back.stop()
     r, g, b = (int(x) for x in colour[colour.index("(") + 1:colour.index(")")].split(",")[:3])
     assert r > g and r > b, f"LINK LOST is not shown in red: {colour}"
 
@@ -623,31 +640,20 @@ def test_the_live_view_says_which_module_is_magnetically_disturbed(
     undisturbed before the walk starts."""
     from fusion import synthetic
     from fusion.synthetic import MagDisturbance
-    from hardware.emulator import Emulator
 
-    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False,
-                   mag_disturbance=MagDisturbance(module="M6", strength_ut=30.0))
-    emu.start()
-    context = browser.new_context(viewport={"width": 1366, "height": 768})
-    page = context.new_page()
-    try:
-        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv:
-            with srv.client() as c:  # the emulated suit's figure-eight calibrations
-                for module, rec in synthetic.suit_calibrations(0, "clean").items():
-                    c.put(f"/api/modules/{module}/calibration",
-                          json=rec.to_dict()).raise_for_status()
-            sign_in(context, *as_admin(srv))
-            page.goto(f"{srv.url}/#/live")
-            page.click("#live-connect")
-            expect(page.locator("#live-magnetic")).to_have_text("magnetic field undisturbed",
-                                                                timeout=20_000)
-            expect(page.locator("#live-magnetic")).to_have_text(
-                "magnetic field disturbed: Right shank (heading from the gyro)", timeout=40_000)
-            _shot(page, shots, "live-magnetic-disturbance")
-            page.click("#live-stop")
-    finally:
-        context.close()
-        emu.stop()
+    def calibrate(srv: ServerProcess) -> None:  # the emulated suit's figure-eight records
+        with srv.client() as c:
+            for module, rec in synthetic.suit_calibrations(0, "clean").items():
+                c.put(f"/api/modules/{module}/calibration", json=rec.to_dict()).raise_for_status()
+
+    with _live_page_on_an_emulated_suit(
+            browser, tmp_path, calibrate,
+            mag_disturbance=MagDisturbance(module="M6", strength_ut=30.0)) as (page, _):
+        expect(page.locator("#live-magnetic")).to_have_text("magnetic field undisturbed",
+                                                            timeout=20_000)
+        expect(page.locator("#live-magnetic")).to_have_text(
+            "magnetic field disturbed: Right shank (heading from the gyro)", timeout=40_000)
+        _shot(page, shots, "live-magnetic-disturbance")
 
 
 def test_the_live_view_says_which_gyro_clips(browser: Browser, tmp_path: Path,
@@ -655,30 +661,16 @@ def test_the_live_view_says_which_gyro_clips(browser: Browser, tmp_path: Path,
     """The suit as the paper built it (±250 °/s, ±2 g, 5 Hz DLPF): normal gait clips the
     shank and foot gyros in every swing, the live joint angles below them are then off by
     tens of degrees, and the link bar says so, naming the range; standing, it says nothing."""
-    from hardware.emulator import Emulator
-
-    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False,
-                   profile="paper_hardware")
-    emu.start()
-    context = browser.new_context(viewport={"width": 1366, "height": 768})
-    page = context.new_page()
-    try:
-        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv:
-            sign_in(context, *as_admin(srv))
-            page.goto(f"{srv.url}/#/live")
-            page.click("#live-connect")
-            expect(page.locator("#live-link")).to_contain_text("OK", timeout=20_000)
-            expect(page.locator("#live-saturation")).to_have_count(0)  # the still start
-            sat = page.locator("#live-saturation")
-            expect(sat).to_contain_text("Right shank", timeout=40_000)
-            expect(sat).to_contain_text("gyro saturated")
-            expect(sat).to_contain_text("clips at ±250 °/s: joint angles unreliable")
-            assert "Pelvis" not in sat.inner_text()
-            _shot(page, shots, "live-gyro-saturation")
-            page.click("#live-stop")
-    finally:
-        context.close()
-        emu.stop()
+    with _live_page_on_an_emulated_suit(browser, tmp_path,
+                                        profile="paper_hardware") as (page, _):
+        expect(page.locator("#live-link")).to_contain_text("OK", timeout=20_000)
+        expect(page.locator("#live-saturation")).to_have_count(0)  # the still start
+        sat = page.locator("#live-saturation")
+        expect(sat).to_contain_text("Right shank", timeout=40_000)
+        expect(sat).to_contain_text("gyro saturated")
+        expect(sat).to_contain_text("clips at ±250 °/s: joint angles unreliable")
+        assert "Pelvis" not in sat.inner_text()
+        _shot(page, shots, "live-gyro-saturation")
 
 
 def test_a_field_turned_at_the_shank_is_flagged_by_the_knee_hinge(
