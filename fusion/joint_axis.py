@@ -233,7 +233,13 @@ def identify_hinge_axes(gyr1_rad_s: ArrayLike, gyr2_rad_s: ArrayLike, *,
     x, rms, iters = _levenberg_marquardt(_AxisProblem(s1, s2, b1, b2), np.zeros(4))
     j1 = _sph(b1, x[0], x[1])[0]
     j2 = _sph(b2, x[2], x[3])[0]
-    if float(np.corrcoef(s1 @ j1, s2 @ j2)[0, 1]) < 0.0:  # pair the signs (see module doc)
+    # pair the signs (see module doc) on every moving sample, the flagged ones too: a clipped
+    # rate is too small but has its sign, and without the swings (where a ±250 °/s shank
+    # clips) the stance samples alone can correlate either way
+    finite = np.all(np.isfinite(g1) & np.isfinite(g2), axis=1)
+    turning = finite & ((np.linalg.norm(g1, axis=1) > min_rate_rad_s)
+                        | (np.linalg.norm(g2, axis=1) > min_rate_rad_s))
+    if float(np.corrcoef(g1[turning] @ j1, g2[turning] @ j2)[0, 1]) < 0.0:
         j2 = -j2
     return HingeAxes(j1=_unit(j1), j2=_unit(j2), rms_residual_rad_s=rms, iterations=iters,
                      samples=int(idx.size))

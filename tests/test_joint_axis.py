@@ -188,6 +188,33 @@ def test_constraint_flexion_within_2_deg_clean_and_disturbed(seed: int) -> None:
         assert abs(float(np.mean(c_clean[still]))) < 0.5, msg
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_clipped_swings_do_not_unpair_the_axes_at_the_live_rate(seed: int) -> None:
+    """A live capture's own recording (40 Hz LIVE increments) of the paper's ±250 °/s suit:
+    a frame with one clipped sample is flagged whole, so 14 % of the shank's frames — the
+    swings — drop out of the identification. The stance samples left can correlate either
+    way, and pairing the axis signs on them alone flipped one axis: flexion 19.6° / 19.4° off
+    (the thigh's and shank's swings added instead of subtracted). Paired on every moving
+    sample (a clipped rate keeps its sign) it is 4.7–4.9°, as at the full rate."""
+    from hardware.decoded import frames_to_recording
+    from hardware.device import default_config, device_stream
+    from hardware.frames import ConfigFrame, DataFrame
+    from hardware.protocol import FrameDecoder, encode_frame
+
+    w = session(seed, "paper_hardware")
+    wire = b"".join(encode_frame(f) for f in device_stream(w.recording, default_config("at"),
+                                                           loop=False))
+    frames = FrameDecoder().feed(wire)
+    config = next(f.config for f in frames if isinstance(f, ConfigFrame))
+    live = frames_to_recording([f for f in frames if isinstance(f, DataFrame)], config)
+    shank = live.modules["right_shank"]
+    assert shank.gyr_valid is not None and 0.08 < 1.0 - shank.gyr_valid.mean() < 0.3
+    idx = np.searchsorted(np.round(w.time_s, 6), np.round(shank.time_s, 6))
+    for knee, result in constraint_knee_flexion(live).items():
+        truth = w.truth.joint_angles_deg[knee][idx, 0]
+        assert rmse(result.flexion_deg, truth) < 6.0, (knee, rmse(result.flexion_deg, truth))
+
+
 def test_paper_hardware_is_reported_not_hidden() -> None:
     """paper_hardware (±250 °/s gyro: the shank clips for ≈ 12 % of the walk; 5 Hz DLPF with
     ≈ 45 ms lag): the constraint flexion does NOT meet 2° — ≈ 4.5–5° RMSE on both sides (the
