@@ -39,13 +39,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from fusion.recording import ModuleSignals, Recording
 from fusion.rest import gyro_offset, initial_still_period
-from fusion.rotations import FloatArray
+from fusion.rotations import FloatArray, wrap_angle
 
 __all__ = [
     "DEFAULT_SATURATED_TAU_S",
     "DEFAULT_TAU_S",
     "HingeAxes",
     "HingeFlexion",
+    "HingeFlexionTracker",
     "JointPosition",
     "constraint_knee_flexion",
     "hinge_flexion",
@@ -416,6 +417,82 @@ def hinge_flexion(gyr1_rad_s: ArrayLike, acc1_m_s2: ArrayLike, gyr2_rad_s: Array
                          axes.samples)
     return HingeFlexion(flexion_deg=alpha, axes=axes, position=pos,
                         zeroed_at_still=still is not None)
+
+
+class HingeFlexionTracker:
+    """The same flexion for a stream (the live view), continued sample by sample.
+
+    :func:`hinge_flexion` on the first seconds of a stream (the alignment's rest and the
+    walk after it) gives the axes, the joint centre and the angle so far; this carries the
+    complementary filter on from its last sample, causally (ġ by the backward difference
+    instead of the central one), zero where the batch result put it: the still posture.
+
+    Args:
+        start: :func:`hinge_flexion` of the stream so far (``still`` given: the zero).
+        still_acc1, still_acc2: the two modules' mean specific force (m/s², sensor axes)
+            over that still period: the accelerometer angle there is the raw angle's zero.
+        last_gyr1, last_gyr2: the two rates (rad/s) of the stream's last sample so far.
+    """
+
+    def __init__(self, start: HingeFlexion, still_acc1: ArrayLike, still_acc2: ArrayLike,
+                 last_gyr1: ArrayLike, last_gyr2: ArrayLike, *, tau_s: float = DEFAULT_TAU_S,
+                 saturated_tau_s: float = DEFAULT_SATURATED_TAU_S) -> None:
+        if tau_s <= 0.0 or saturated_tau_s <= 0.0:
+            raise ValueError("tau_s and saturated_tau_s must be positive")
+        self.axes, self.position = start.axes, start.position
+        self.tau_s, self.saturated_tau_s = tau_s, saturated_tau_s
+        zero = np.zeros((1, 3))
+        a1, _ = _accelerometer_angle(zero, zero, np.asarray(still_acc1, float).reshape(1, 3),
+                                     self.position.o1_m, self.axes.j1)
+        a2, _ = _accelerometer_angle(zero, zero, np.asarray(still_acc2, float).reshape(1, 3),
+                                     self.position.o2_m, self.axes.j2)
+        self.zero_rad = float(a2[0] - a1[0])
+        self._alpha = float(np.radians(start.flexion_deg[-1])) + self.zero_rad
+        self._g1 = np.asarray(last_gyr1, dtype=np.float64).reshape(3).copy()
+        self._g2 = np.asarray(last_gyr2, dtype=np.float64).reshape(3).copy()
+
+    @property
+    def flexion_deg(self) -> float:
+        return float(np.degrees(self._alpha - self.zero_rad))
+
+    def update(self, gyr1: ArrayLike, acc1: ArrayLike, gyr2: ArrayLike, acc2: ArrayLike,
+               dt_s: ArrayLike, *, gyr_ok: ArrayLike | None = None,
+               acc_ok: ArrayLike | None = None) -> FloatArray:
+        """Flexion (deg) after each of these samples; ``dt_s`` the time since the previous,
+        ``gyr_ok``/``acc_ok`` both modules' validity (a clipped gyro: the accelerometer leads)."""
+        g1 = np.asarray(gyr1, dtype=np.float64).reshape(-1, 3)
+        g2 = np.asarray(gyr2, dtype=np.float64).reshape(-1, 3)
+        f1 = np.asarray(acc1, dtype=np.float64).reshape(-1, 3)
+        f2 = np.asarray(acc2, dtype=np.float64).reshape(-1, 3)
+        dt = np.asarray(dt_s, dtype=np.float64).reshape(-1)
+        n = g1.shape[0]
+        gv, av = _mask(gyr_ok, n), _mask(acc_ok, n)
+        j1, j2 = self.axes.j1, self.axes.j2
+        out = np.empty(n)
+        for k in range(n):
+            h = float(dt[k])
+            if not (h > 0.0 and np.all(np.isfinite(g1[k])) and np.all(np.isfinite(g2[k]))):
+                out[k] = self.flexion_deg
+                continue
+            d1 = ((g1[k] - self._g1) / h).reshape(1, 3)
+            d2 = ((g2[k] - self._g2) / h).reshape(1, 3)
+            self._g1, self._g2 = g1[k].copy(), g2[k].copy()
+            ang1, len1 = _accelerometer_angle(g1[k:k + 1], d1, f1[k:k + 1], self.position.o1_m,
+                                              j1)
+            ang2, len2 = _accelerometer_angle(g2[k:k + 1], d2, f2[k:k + 1], self.position.o2_m,
+                                              j2)
+            predicted = self._alpha + h * float(g1[k] @ j1 - g2[k] @ j2)
+            usable = bool(av[k] and np.isfinite(ang1[0]) and np.isfinite(ang2[0])
+                          and len1[0] > MIN_PROJECTED_ACC_M_S2
+                          and len2[0] > MIN_PROJECTED_ACC_M_S2)
+            if usable:
+                lam = min(h / (self.tau_s if gv[k] else self.saturated_tau_s), 0.5)
+                target = predicted + float(wrap_angle(ang2[0] - ang1[0] - predicted))
+                self._alpha = (1.0 - lam) * predicted + lam * target
+            else:
+                self._alpha = predicted
+            out[k] = self.flexion_deg
+        return out
 
 
 # ------------------------------------------------------------------------- the recording

@@ -38,7 +38,7 @@ from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
 from hardware.decoded import frames_to_recording
 from hardware.frames import ConfigFrame, DataFrame, DeviceConfig, Frame
-from hardware.live_hinge import KNEES, LiveHingeKnees
+from hardware.live_hinge import KNEES, KneeSamples, LiveHingeKnees
 
 __all__ = ["LiveFusion", "LiveState"]
 
@@ -63,8 +63,9 @@ class LiveState:
     #: segments whose magnetometer the last chunk judged disturbed (the extended form's
     #: rejection: their heading is held by the gyro meanwhile)
     magnetically_disturbed: tuple[str, ...] = ()
-    #: knee angles with the shank's heading from the hinge instead of the magnetometer
-    #: (:mod:`hardware.live_hinge`), per knee once its axes are identified
+    #: knee angles from the hinge (:mod:`hardware.live_hinge`), per knee once identified:
+    #: flexion from the gyros and accelerometers alone (no magnetometer), adduction and
+    #: rotation with the shank's heading relative to the thigh from the hinge
     hinge_knee_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
     #: segments whose gyro clipped at its range within the last ``SATURATION_HOLD_S``: their
     #: LIVE increments lost rotation, which no live filter recovers (the joints below them
@@ -142,6 +143,9 @@ class LiveFusion:
     def _settle(self, frames: Sequence[DataFrame]) -> None:
         """Offsets and starting orientations from the held frames if the suit was still."""
         q0: dict[str, FloatArray] = {}
+        rest: dict[str, KneeSamples] = {}
+        stills: list[tuple[int, int]] = []
+        frame_s = self.config.stream_divider / self.config.sample_rate_hz  # type: ignore[union-attr]
         for seg, sig in self._signals(frames).items():
             gyr, acc = sig.gyro_rates(), sig.specific_force()
             assert gyr is not None and acc is not None
@@ -160,13 +164,22 @@ class LiveFusion:
                     init = quat_from_acc_mag(np.nanmean(acc[s0:s1], axis=0),
                                              None if ok_mag is None else ok_mag.mean(axis=0))
                     q0[seg] = init
+                    rest[seg] = self._knee_samples(sig, offset, frame_s,
+                                                   np.full(sig.n_samples, frame_s))
+                    stills.append(still)
             self._filters[seg] = DoubleStageFilter(
                 self.settings, cal, gyro_offset_rad_s=offset, initial_orientation=init,
                 use_magnetometer=sig.mag is not None,
                 mag_reference=self._still_reference(sig, cal, still))
         if "pelvis" in q0 and len(q0) == len(self._filters):
             self._alignment = align_chain({s: q[None, :] for s, q in q0.items()}, (0, 1))
-            self._hinge = LiveHingeKnees(q0)
+            # the hinge's zero: the samples where every module rested (one time base)
+            r0, r1 = max(a for a, _ in stills), min(b for _, b in stills)
+            if r1 - r0 >= 2:
+                rest = {seg: KneeSamples(*(getattr(k, f)[r0:r1] for f in
+                                           ("gyr", "acc", "gyr_ok", "acc_ok", "dt")))
+                        for seg, k in rest.items()}
+                self._hinge = LiveHingeKnees(q0, rest, 1.0 / frame_s)
 
     def _still_reference(self, sig: ModuleSignals, cal: CalibrationRecord | None,
                          still: tuple[int, int] | None) -> tuple[float, float] | None:
@@ -221,8 +234,7 @@ class LiveFusion:
         frame_s = self.config.stream_divider / self.config.sample_rate_hz
         sensor: dict[str, FloatArray] = {}
         chunk_q: dict[str, FloatArray] = {}
-        chunk_rates: dict[str, FloatArray] = {}
-        chunk_dt: dict[str, FloatArray] = {}
+        chunk_samples: dict[str, KneeSamples] = {}
         disturbed: list[str] = []
         t_last = float("nan")
         for seg, sig in self._signals(frames).items():
@@ -238,8 +250,8 @@ class LiveFusion:
                             sig.mag, dt, gyr_valid=sig.gyr_valid, acc_valid=sig.acc_valid,
                             mag_valid=sig.mag_valid)
             sensor[seg] = q[-1]
-            chunk_q[seg], chunk_dt[seg] = q, dt
-            chunk_rates[seg] = sig.gyr_increment_rad / frame_s - filt.gyro_offset_rad_s
+            chunk_q[seg] = q
+            chunk_samples[seg] = self._knee_samples(sig, filt.gyro_offset_rad_s, frame_s, dt)
             t_last = float(sig.time_s[-1])
             if sig.gyr_valid is not None and not np.all(sig.gyr_valid):
                 self._saturated_at[seg] = float(sig.time_s[~sig.gyr_valid][-1])
@@ -247,7 +259,7 @@ class LiveFusion:
                 disturbed.append(seg)
         hinge = self._hinge  # this chunk's orientations are of the filters it ran on
         if hinge is not None:
-            hinge.push(chunk_rates, chunk_q, chunk_dt)
+            hinge.push(chunk_samples, chunk_q)
         if self._alignment is None:
             self._align_when_still(frames, sensor)
             if self._alignment is not None:
@@ -264,15 +276,31 @@ class LiveFusion:
         return self._state
 
     def _hinge_knees(self, sensor: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
-        """The knees whose hinge heading is known, the shank turned by its offset."""
+        """The knees whose hinge is identified: the shank turned by its heading offset for
+        adduction and rotation, the flexion from the hinge's own angle."""
         assert self._hinge is not None and self._alignment is not None
         out: dict[str, FloatArray] = {}
+        offsets, flexion = self._hinge.offsets_rad(), self._hinge.flexion_deg()
         for knee, thigh, shank in KNEES:
-            delta = self._hinge.offsets_rad().get(knee)
-            if delta is None or thigh not in sensor or shank not in sensor:
+            delta = offsets.get(knee)
+            if delta is None or knee not in flexion or thigh not in sensor or shank not in sensor:
                 continue
             quats = {thigh: sensor[thigh][None, :],
                      shank: apply_heading_offset(sensor[shank][None, :], [delta])}
             joint = tuple(j for j in JOINTS if j.name == knee)
-            out[knee] = joint_angles(segment_orientations(quats, self._alignment), joint)[knee][0]
+            angles = joint_angles(segment_orientations(quats, self._alignment), joint)[knee][0]
+            angles[0] = flexion[knee]
+            out[knee] = angles
         return out
+
+    @staticmethod
+    def _knee_samples(sig: ModuleSignals, offset: FloatArray, frame_s: float, dt: FloatArray
+                      ) -> KneeSamples:
+        """A module's chunk for the hinge: each LIVE increment over its frame interval (a
+        one-frame chunk has no interval of its own to divide by)."""
+        assert sig.gyr_increment_rad is not None and sig.vel_increment_m_s is not None
+        gyr, acc = sig.gyr_increment_rad / frame_s, sig.vel_increment_m_s / frame_s
+        n = gyr.shape[0]
+        return KneeSamples(gyr - offset, acc,
+                           np.ones(n, bool) if sig.gyr_valid is None else sig.gyr_valid,
+                           np.ones(n, bool) if sig.acc_valid is None else sig.acc_valid, dt)

@@ -1,96 +1,153 @@
-"""The live knees' heading from the hinge, not the room (the batch method's live form).
+"""The live knees from the hinge, not the room (the batch methods' live forms).
 
-The batch analysis identifies each knee's hinge axes from the whole walk and takes the
-shank's heading relative to the thigh from them (:mod:`fusion.hinge_heading`). A stream has
-neither the whole walk nor the samples after now, so per knee this collects the thigh's and
-shank's gyro rates while the leg moves, identifies the axes once ``axis_motion_s`` of motion
-is in (:func:`fusion.joint_axis.identify_hinge_axes`), and from then on follows the offset
-with the causal :class:`fusion.hinge_heading.HingeHeadingTracker`, zeroed at the chain
-alignment's still pose. Until the axes are known there is no hinge knee.
+The batch analysis identifies each knee's hinge from the whole walk: the magnetometer-free
+flexion (:func:`fusion.joint_axis.hinge_flexion`) and the shank's heading relative to the
+thigh (:mod:`fusion.hinge_heading`). A stream has neither the whole walk nor the samples
+after now, so per knee this keeps the thigh's and shank's rates and specific forces from the
+chain alignment's rest on, runs :func:`~fusion.joint_axis.hinge_flexion` on them once
+``axis_motion_s`` of motion is in (axes, joint centre, the angle so far, zero at the rest),
+and from then on carries both on causally: :class:`~fusion.joint_axis.HingeFlexionTracker`
+and :class:`~fusion.hinge_heading.HingeHeadingTracker`. Until then there is no hinge knee.
+
+On the paper's ±250 °/s chip the shank's gyro clips in every swing and the 9-axis knee loses
+rotation that no live filter recovers; the hinge flexion leans on the accelerometers where
+the gyro clipped, so it is the live knee flexion to trust on that hardware.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
 from fusion.hinge_heading import DEFAULT_WINDOW_S, HingeHeadingTracker
-from fusion.joint_axis import MIN_RATE_RAD_S, identify_hinge_axes
+from fusion.joint_axis import MIN_RATE_RAD_S, HingeFlexionTracker, hinge_flexion
 from fusion.rotations import FloatArray
 
-__all__ = ["KNEES", "LiveHingeKnees"]
+__all__ = ["KNEES", "KneeSamples", "LiveHingeKnees"]
 
 log = logging.getLogger("gaitdash.live")
 
 #: (knee, thigh, shank)
 KNEES = (("left_knee", "left_thigh", "left_shank"), ("right_knee", "right_thigh", "right_shank"))
+#: at most this much of the stream (s) is kept while a knee waits for motion: a patient who
+#: stands for an hour keeps the rest and the last minute, not the hour
+MAX_BUFFER_S = 60.0
+
+
+@dataclass(frozen=True)
+class KneeSamples:
+    """One module's samples of a chunk: rates (N,3, rad/s), specific force (N,3, m/s²),
+    validity (N,) of each, and intervals (N,, s)."""
+
+    gyr: FloatArray
+    acc: FloatArray
+    gyr_ok: np.ndarray
+    acc_ok: np.ndarray
+    dt: FloatArray
+
+
+@dataclass
+class _Knee:
+    flexion: HingeFlexionTracker
+    heading: HingeHeadingTracker
 
 
 class LiveHingeKnees:
-    """Per knee: gyro rates until the axes are identified, then the heading offset δ.
+    """Per knee: samples until the hinge is identified, then its flexion and heading offset.
 
     Args:
-        still_pose: sensor orientations (4,) by segment at the alignment's still pose.
+        still_pose: sensor orientations (4,) by segment at the alignment's rest.
+        rest: each segment's samples over that rest (the zero of the flexion).
+        rate_hz: the stream's sample rate.
         axis_motion_s: seconds of motion (either segment turning faster than
-            :data:`fusion.joint_axis.MIN_RATE_RAD_S`) to collect before identifying the axes.
-        window_s: the tracker's window (see :class:`HingeHeadingTracker`).
+            :data:`fusion.joint_axis.MIN_RATE_RAD_S`) before the hinge is identified.
+        window_s: the heading tracker's window (see :class:`HingeHeadingTracker`).
     """
 
-    def __init__(self, still_pose: Mapping[str, FloatArray], *, axis_motion_s: float = 3.0,
+    def __init__(self, still_pose: Mapping[str, FloatArray], rest: Mapping[str, KneeSamples],
+                 rate_hz: float, *, axis_motion_s: float = 3.0,
                  window_s: float = DEFAULT_WINDOW_S) -> None:
         self.still_pose = {seg: np.asarray(q, dtype=np.float64) for seg, q in still_pose.items()}
+        self.rest = dict(rest)
+        self.rate_hz = rate_hz
         self.axis_motion_s = axis_motion_s
         self.window_s = window_s
-        self._rates: dict[str, list[FloatArray]] = {k: [] for k, _, _ in KNEES}
+        self._held: dict[str, list[tuple[KneeSamples, KneeSamples]]] = {k: [] for k, _, _ in KNEES}
         self._moving_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEES}
-        self.trackers: dict[str, HingeHeadingTracker] = {}
+        self._knees: dict[str, _Knee] = {}
         self._failed: set[str] = set()
+        self._flexion: dict[str, float] = {}
 
     def buffered_samples(self) -> dict[str, int]:
-        """Per knee still waiting for its axes, the moving samples held for them (only
-        moving ones are kept: a patient who stands for an hour fills nothing)."""
-        return {k: sum(len(r) for r in rs) for k, rs in self._rates.items()
-                if k not in self.trackers and k not in self._failed}
+        """Per knee still waiting for its hinge, the samples held for it (bounded by
+        :data:`MAX_BUFFER_S` however long the patient stands)."""
+        return {k: sum(t.gyr.shape[0] for t, _ in held) for k, held in self._held.items()
+                if k not in self._knees and k not in self._failed}
 
     def offsets_rad(self) -> dict[str, float]:
-        """The newest δ per knee whose axes are known (rad, for the shank: Rz(δ) ⊗ q)."""
-        return {k: t.offset_rad for k, t in self.trackers.items()}
+        """The newest heading offset δ per identified knee (rad, for the shank: Rz(δ) ⊗ q)."""
+        return {k: kn.heading.offset_rad for k, kn in self._knees.items()}
 
-    def push(self, rates: Mapping[str, FloatArray], quats: Mapping[str, FloatArray],
-             dt_s: Mapping[str, FloatArray]) -> None:
-        """One chunk: per segment its gyro rates (N,3, rad/s, sensor axes), orientations
-        (N,4) and sample intervals (N,), the same frames for every segment."""
+    def flexion_deg(self) -> dict[str, float]:
+        """The newest magnetometer-free flexion per identified knee (deg, zero at the rest)."""
+        return dict(self._flexion)
+
+    def push(self, samples: Mapping[str, KneeSamples], quats: Mapping[str, FloatArray]) -> None:
+        """One chunk: per segment its samples and orientations (N,4), the same frames for
+        every segment."""
         for knee, thigh, shank in KNEES:
-            if knee in self._failed or not all(s in quats and s in rates for s in (thigh, shank)):
+            if knee in self._failed or not all(s in quats and s in samples
+                                               for s in (thigh, shank)):
                 continue
-            if quats[thigh].shape != quats[shank].shape:
+            s1, s2 = samples[thigh], samples[shank]
+            if s1.gyr.shape != s2.gyr.shape or quats[thigh].shape[0] != s1.gyr.shape[0] \
+                    or quats[shank].shape[0] != s2.gyr.shape[0]:
                 continue  # not the same frames: this chunk cannot pair them
-            tracker = self.trackers.get(knee)
-            if tracker is None:
-                tracker = self._collect(knee, thigh, shank, rates, dt_s)
-            if tracker is not None:
-                tracker.update(quats[thigh], quats[shank], dt_s[shank])
+            kn = self._knees.get(knee)
+            if kn is None:
+                self._hold(knee, thigh, shank, s1, s2)
+                continue
+            flex = kn.flexion.update(s1.gyr, s1.acc, s2.gyr, s2.acc, s2.dt,
+                                     gyr_ok=s1.gyr_ok & s2.gyr_ok, acc_ok=s1.acc_ok & s2.acc_ok)
+            kn.heading.update(quats[thigh], quats[shank], s2.dt)
+            self._flexion[knee] = float(flex[-1])
 
-    def _collect(self, knee: str, thigh: str, shank: str, rates: Mapping[str, FloatArray],
-                 dt_s: Mapping[str, FloatArray]) -> HingeHeadingTracker | None:
-        g1, g2 = np.asarray(rates[thigh]), np.asarray(rates[shank])
-        moving = ((np.linalg.norm(g1, axis=1) > MIN_RATE_RAD_S)
-                  | (np.linalg.norm(g2, axis=1) > MIN_RATE_RAD_S))
-        self._rates[knee].append(np.concatenate([g1, g2], axis=1)[moving])
-        self._moving_s[knee] += float(np.sum(np.asarray(dt_s[shank])[moving]))
-        if self._moving_s[knee] < self.axis_motion_s:
-            return None
-        both = np.concatenate(self._rates.pop(knee))
-        self._rates[knee] = []
+    def _hold(self, knee: str, thigh: str, shank: str, s1: KneeSamples, s2: KneeSamples
+              ) -> None:
+        held = self._held[knee]
+        held.append((s1, s2))
+        moving = ((np.linalg.norm(s1.gyr, axis=1) > MIN_RATE_RAD_S)
+                  | (np.linalg.norm(s2.gyr, axis=1) > MIN_RATE_RAD_S))
+        self._moving_s[knee] += float(np.sum(s2.dt[moving]))
+        while sum(float(np.sum(t.dt)) for t, _ in held) > MAX_BUFFER_S and len(held) > 1:
+            held.pop(0)  # the oldest waiting (the rest itself is kept apart)
+        if self._moving_s[knee] >= self.axis_motion_s:
+            self._identify(knee, thigh, shank)
+
+    def _identify(self, knee: str, thigh: str, shank: str) -> None:
+        parts = [(self.rest[thigh], self.rest[shank]), *self._held.pop(knee)]
+        self._held[knee] = []
+
+        def cat(i: int, name: str) -> np.ndarray:
+            return np.concatenate([getattr(p[i], name) for p in parts])
+
+        n_rest = self.rest[thigh].gyr.shape[0]
         try:
-            axes = identify_hinge_axes(both[:, :3], both[:, 3:])
-            tracker = HingeHeadingTracker(axes.j1, axes.j2, self.still_pose[thigh],
+            start = hinge_flexion(cat(0, "gyr"), cat(0, "acc"), cat(1, "gyr"), cat(1, "acc"),
+                                  self.rate_hz, still=(0, n_rest),
+                                  valid1=cat(0, "gyr_ok"), valid2=cat(1, "gyr_ok"),
+                                  acc_valid1=cat(0, "acc_ok"), acc_valid2=cat(1, "acc_ok"))
+            flexion = HingeFlexionTracker(
+                start, np.nanmean(self.rest[thigh].acc, axis=0),
+                np.nanmean(self.rest[shank].acc, axis=0), cat(0, "gyr")[-1], cat(1, "gyr")[-1])
+            heading = HingeHeadingTracker(start.axes.j1, start.axes.j2, self.still_pose[thigh],
                                           self.still_pose[shank], window_s=self.window_s)
         except (ValueError, KeyError) as e:
-            log.warning("%s: no hinge heading in the live view: %s", knee, e)
+            log.warning("%s: no hinge knee in the live view: %s", knee, e)
             self._failed.add(knee)
-            return None
-        self.trackers[knee] = tracker
-        return tracker
+            return
+        self._knees[knee] = _Knee(flexion, heading)
+        self._flexion[knee] = float(start.flexion_deg[-1])

@@ -392,7 +392,7 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
         expect(page.locator(f".live-plot[data-joint={knee}]")).to_have_attribute(
             "data-hinge-points", re.compile(r"^[1-9]\d*$"), timeout=30_000)
     assert page.evaluate("() => [...document.querySelectorAll('.live-plot')].map((p) => "
-                         "p.data.length)") == [3, 3, 5, 5, 3, 3]
+                         "p.data.length)") == [3, 3, 6, 6, 3, 3]
     expect(page.locator(".live-plot[data-joint=left_hip]")).not_to_have_attribute(
         "data-hinge-points", re.compile(".*"))
     page.click("#live-stop")

@@ -19,6 +19,7 @@ from fusion.hinge_heading import (
 )
 from fusion.joint_axis import (
     HingeAxes,
+    HingeFlexionTracker,
     constraint_knee_flexion,
     hinge_flexion,
     identify_hinge_axes,
@@ -186,6 +187,37 @@ def test_constraint_flexion_within_2_deg_clean_and_disturbed(seed: int) -> None:
         # the zero is the upright still posture, like the JCS after calibration
         still = clean.time_s < clean.events.still_end_s - 0.5
         assert abs(float(np.mean(c_clean[still]))) < 0.5, msg
+
+
+def test_the_flexion_carried_on_causally_stays_with_the_truth() -> None:
+    """:func:`hinge_flexion` on the rest and the first strides, then
+    :class:`HingeFlexionTracker` on the rest of the walk sample by sample (as the live view
+    does): the carried-on flexion is within 1.5° of the truth (measured 0.94°) and joins the
+    batch start without a step; chunked updates equal one."""
+    w = session(0)
+    th, sh = w.recording.modules["right_thigh"], w.recording.modules["right_shank"]
+    g1, a1, g2, a2 = th.gyro_rates(), th.specific_force(), sh.gyro_rates(), sh.specific_force()
+    assert g1 is not None and a1 is not None and g2 is not None and a2 is not None
+    rest = int(np.searchsorted(w.time_s, w.events.still_end_s - 0.5))
+    cut = int(np.searchsorted(w.time_s, w.events.still_end_s + 3.0))
+    off1, off2 = g1[:rest].mean(axis=0), g2[:rest].mean(axis=0)
+    g1, g2 = g1 - off1, g2 - off2
+    start = hinge_flexion(g1[:cut], a1[:cut], g2[:cut], a2[:cut], 200.0, still=(0, rest))
+
+    def carried(split: int) -> np.ndarray:
+        tr = HingeFlexionTracker(start, a1[:rest].mean(axis=0), a2[:rest].mean(axis=0),
+                                 g1[cut - 1], g2[cut - 1])
+        dt = np.full(g1.shape[0] - cut, 1 / 200.0)
+        parts = [slice(cut, cut + split), slice(cut + split, None)]
+        return np.concatenate([tr.update(g1[p], a1[p], g2[p], a2[p], dt[p.start - cut:
+                                         None if p.stop is None else p.stop - cut])
+                               for p in parts])
+
+    tail = carried(100)
+    truth = w.truth.joint_angles_deg["right_knee"][cut:, 0]
+    assert rmse(tail, truth) < 1.5, rmse(tail, truth)
+    assert abs(tail[0] - start.flexion_deg[-1]) < 1.0
+    np.testing.assert_allclose(carried(7), tail, atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -294,38 +294,75 @@ def test_the_live_knees_take_their_heading_from_the_hinge_too() -> None:
     assert np.all(eh0 < e90 + 2.0), (eh0, e90)
 
 
-def test_live_hinge_knees_wait_for_motion_and_keep_only_moving_samples() -> None:
-    """Standing keeps no rates for the axes (nothing grows while the patient stands); a leg
-    swinging about one axis yields its axes after ``axis_motion_s`` of motion; a knee whose
-    hinge gives no heading zero (its axis vertical at the still pose) is given up, and the
-    other knee goes on."""
-    from hardware.live_hinge import LiveHingeKnees
+def test_live_hinge_knees_wait_for_motion_and_hold_a_bounded_stream() -> None:
+    """Standing: no hinge, and what is held for it stays bounded (the rest and the last
+    minute); a knee whose hinge gives no heading zero (its axis vertical at the still pose)
+    is given up while the other goes on; a knee that never moves gets nothing."""
+    from hardware.live_hinge import MAX_BUFFER_S, KneeSamples, LiveHingeKnees
 
-    still_pose = {s: np.array([1.0, 0.0, 0.0, 0.0]) for s in ("left_thigh", "left_shank")}
-    # the right leg "stood" with its sensors' y axis vertical: no heading zero for that hinge
-    still_pose |= {s: np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])
-                   for s in ("right_thigh", "right_shank")}
-    knees = LiveHingeKnees(still_pose, axis_motion_s=1.0)
-    n = 400  # 10 s at 40 Hz
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-    dt = np.full(n, 0.025)
-    rest = np.zeros((n, 3))
-    segs = ("left_thigh", "left_shank", "right_thigh", "right_shank")
-    knees.push({s: rest for s in segs}, {s: q for s in segs}, {s: dt for s in segs})
-    assert knees.buffered_samples() == {"left_knee": 0, "right_knee": 0}
-    assert knees.offsets_rad() == {}
-    t = np.arange(n) * 0.025
+    rate = 40.0
+    legs = ("left_thigh", "left_shank", "right_thigh", "right_shank")
+
+    def samples(gyr: np.ndarray, acc: np.ndarray) -> KneeSamples:
+        n = gyr.shape[0]
+        return KneeSamples(gyr, acc, np.ones(n, bool), np.ones(n, bool), np.full(n, 1 / rate))
+
+    upright = np.tile([0.0, 0.0, 9.81], (40, 1))
+    rest = {s: samples(np.zeros((40, 3)), upright) for s in legs}
+    pose = {s: np.array([1.0, 0.0, 0.0, 0.0]) for s in ("left_thigh", "left_shank")}
+    # the right leg "stood" with its sensors' x axis vertical: no heading zero for that hinge
+    pose |= {s: np.array([np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0])
+             for s in ("right_thigh", "right_shank")}
+    knees = LiveHingeKnees(pose, rest, rate, axis_motion_s=1.0)
+    n = 400  # 10 s
+    q = {s: np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) for s in legs}
+    standing = {s: samples(np.zeros((n, 3)), np.tile([0.0, 0.0, 9.81], (n, 1))) for s in legs}
+    for _ in range(9):  # 90 s of standing
+        knees.push(standing, q)
+    assert knees.offsets_rad() == {} and knees.flexion_deg() == {}
+    assert all(0 < v <= MAX_BUFFER_S * rate for v in knees.buffered_samples().values())
+    t = np.arange(n) / rate
     swing = np.zeros((n, 3))
-    swing[:, 1] = 2.0 * np.sin(2 * np.pi * t)  # a hinge about y, both segments
+    swing[:, 0] = 2.0 * np.sin(2 * np.pi * t)  # a hinge about x, both segments
     shank = swing.copy()
-    shank[:, 1] *= 1.7
-    rates = {"left_thigh": swing, "left_shank": shank,
-             "right_thigh": swing, "right_shank": shank}
-    knees.push(rates, {s: q for s in segs}, {s: dt for s in segs})
-    assert set(knees.offsets_rad()) == {"left_knee"}  # the right one is given up …
-    assert knees.buffered_samples() == {}  # … and keeps nothing
-    knees.push(rates, {s: q for s in segs}, {s: dt for s in segs})
-    assert set(knees.offsets_rad()) == {"left_knee"}
+    shank[:, 0] *= 1.7
+    g = np.tile([0.0, 0.0, 9.81], (n, 1))
+    walking = {"left_thigh": samples(swing, g), "left_shank": samples(shank, g),
+               "right_thigh": samples(swing, g), "right_shank": samples(shank, g)}
+    knees.push(walking, q)
+    assert set(knees.offsets_rad()) == set(knees.flexion_deg()) == {"left_knee"}
+    assert knees.buffered_samples() == {}  # the right one is given up, and keeps nothing
+    knees.push(walking, q)
+    assert set(knees.flexion_deg()) == {"left_knee"}
+    still = LiveHingeKnees(pose, rest, rate, axis_motion_s=1.0)
+    for _ in range(3):
+        still.push(standing, q)
+    assert still.flexion_deg() == {}
+
+
+def test_on_the_papers_chip_the_live_knee_flexion_comes_from_the_hinge() -> None:
+    """The paper's ±250 °/s suit: every swing clips the shank gyro and the live 9-axis knee
+    flexion is ≈ 20° off; the live hinge flexion leans on the accelerometers where the gyro
+    clipped and stays within 8° (measured ≈ 6°)."""
+    from fusion import FilterSettings
+
+    paper = synthetic.walk(0, "paper_hardware")
+    frames = through_the_wire(list(device_stream(paper.recording, default_config("at"),
+                                                 loop=False)))
+    fusion = LiveFusion(synthetic.suit_calibrations(0, "paper_hardware"),
+                        FilterSettings.extended())
+    times, nine, hinge = [], [], []
+    for f in frames:
+        state = fusion.push([f])
+        if isinstance(f, DataFrame) and "right_knee" in state.hinge_knee_angles_deg:
+            times.append(state.time_s)
+            nine.append(state.joint_angles_deg["right_knee"][0])
+            hinge.append(state.hinge_knee_angles_deg["right_knee"][0])
+    idx = np.searchsorted(np.round(paper.time_s, 6), np.round(np.array(times), 6))
+    truth = paper.truth.joint_angles_deg["right_knee"][idx, 0]
+    e9 = float(np.sqrt(np.mean((np.array(nine) - truth) ** 2)))
+    eh = float(np.sqrt(np.mean((np.array(hinge) - truth) ** 2)))
+    assert e9 > 15.0 and eh < 8.0, (eh, e9)
 
 
 def test_a_clipping_gyro_is_reported_while_it_clips() -> None:

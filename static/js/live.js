@@ -72,11 +72,13 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   const lineKey = h("p", { class: "line-key", title: `the last ${WINDOW_S} s, degrees` },
     h("span", { class: "key solid" }), "flexion / dorsiflexion ", h("span", { class: "key dash" }),
     "adduction / inversion ", h("span", { class: "key dot" }), "int. rotation ",
-    h("span", { class: "key-pair", title: "green, knees only: adduction and rotation with the "
-      + "shank's heading relative to the thigh from the knee's hinge instead of the "
-      + "magnetometer (from the first seconds of walking on). Where they part from the "
-      + "coloured lines, suspect the field." },
-    h("span", { class: "key hinge" }), "knee, heading from the hinge"));
+    h("span", { class: "key-pair", title: "green, knees only, from the first seconds of "
+      + "walking on: flexion from the thigh's and shank's gyros and accelerometers alone (hinge "
+      + "constraint: no magnetometer, and it leans on the accelerometers where a gyro clips); "
+      + "adduction and rotation with the shank's heading relative to the thigh from the hinge "
+      + "instead of the magnetometer. Where they part from the coloured lines, suspect the "
+      + "field or a clipping gyro." },
+    h("span", { class: "key hinge" }), "knee from the hinge, no magnetometer"));
 
   root.append(h("div", { class: `page live-page${watch ? " watching" : ""}` },
     link,
@@ -169,15 +171,18 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   }
 
   // ---- rolling plots: batched extendTraces at 10 Hz, maxPoints keeps the last 10 s
-  // the knees' adduction and rotation with the heading from the hinge: traces 3 and 4
+  // the knees from the hinge (traces 3–5): flexion from the gyros and accelerometers alone,
+  // adduction and rotation with the shank's heading relative to the thigh from the hinge
   const isKnee = (j) => j.endsWith("_knee");
-  const HINGE_COLUMNS = [1, 2];
+  const HINGE_COLUMNS = [0, 1, 2];
+  const hingeName = (j, i) => `${COLUMN_LABEL[columnsOf(j)[i]]}, ${i === 0 ? "no magnetometer"
+    : "heading from the hinge"}`;
   async function initPlots() {
     await Promise.all(JOINTS.map((j) => draw(plots[j], [...columnsOf(j).map((c, i) => ({
       type: "scatter", mode: "lines", x: [], y: [], name: COLUMN_LABEL[c],
       line: { color: colourOf(j), width: i === 0 ? 2 : 1.4, dash: COLUMN_DASH[i] },
       hovertemplate: "%{y:.1f}°" })), ...(isKnee(j) ? HINGE_COLUMNS.map((i) => ({
-      type: "scatter", mode: "lines", x: [], y: [], name: `${COLUMN_LABEL[columnsOf(j)[i]]}, heading from the hinge`,
+      type: "scatter", mode: "lines", x: [], y: [], name: hingeName(j, i),
       line: { color: HINGE_COLOUR, width: 1.2, dash: COLUMN_DASH[i] }, hovertemplate: "%{y:.1f}°" })) : [])],
     { ...timeLayout({ xTitle: j.endsWith("ankle") ? "time (s)" : "",
       range: [0, WINDOW_S], height: undefined }), shapes: [] })));
