@@ -77,6 +77,7 @@ class LiveHingeKnees:
         self.window_s = window_s
         self._held: dict[str, list[tuple[KneeSamples, KneeSamples]]] = {k: [] for k, _, _ in KNEES}
         self._moving_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEES}
+        self._held_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEES}
         self._knees: dict[str, _Knee] = {}
         self._failed: set[str] = set()
         self._flexion: dict[str, float] = {}
@@ -119,13 +120,20 @@ class LiveHingeKnees:
               ) -> None:
         held = self._held[knee]
         held.append((s1, s2))
-        moving = ((np.linalg.norm(s1.gyr, axis=1) > MIN_RATE_RAD_S)
-                  | (np.linalg.norm(s2.gyr, axis=1) > MIN_RATE_RAD_S))
-        self._moving_s[knee] += float(np.sum(s2.dt[moving]))
-        while sum(float(np.sum(t.dt)) for t, _ in held) > MAX_BUFFER_S and len(held) > 1:
-            held.pop(0)  # the oldest waiting (the rest itself is kept apart)
+        self._held_s[knee] += float(np.sum(s2.dt))
+        self._moving_s[knee] += self._moving_seconds(s1, s2)
+        while self._held_s[knee] > MAX_BUFFER_S and len(held) > 1:
+            old1, old2 = held.pop(0)  # the oldest waiting (the rest itself is kept apart)
+            self._held_s[knee] -= float(np.sum(old2.dt))
+            self._moving_s[knee] -= self._moving_seconds(old1, old2)
         if self._moving_s[knee] >= self.axis_motion_s:
             self._identify(knee, thigh, shank)
+
+    @staticmethod
+    def _moving_seconds(s1: KneeSamples, s2: KneeSamples) -> float:
+        moving = ((np.linalg.norm(s1.gyr, axis=1) > MIN_RATE_RAD_S)
+                  | (np.linalg.norm(s2.gyr, axis=1) > MIN_RATE_RAD_S))
+        return float(np.sum(s2.dt[moving]))
 
     def _identify(self, knee: str, thigh: str, shank: str) -> None:
         parts = [(self.rest[thigh], self.rest[shank]), *self._held.pop(knee)]
