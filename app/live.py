@@ -211,9 +211,15 @@ class LiveManager:
             fresh = sig.mag_valid
             mag = None if sig.mag is None or fresh is None or not np.any(fresh) else \
                 float(np.nanmedian(np.linalg.norm(sig.mag[fresh], axis=1)))
+            # received = the module's data arrived; a clipped gyro arrived too (flagged): it
+            # is a range problem, not a radio one, and is counted apart
+            raw = sig.gyr_increment_rad if sig.gyr_increment_rad is not None else gyr
+            received = np.all(np.isfinite(raw), axis=1)
+            clipped = (float(np.mean(~sig.gyr_valid[received]))
+                       if sig.gyr_valid is not None and np.any(received) else 0.0)
             out["modules"][seg] = {"module": sig.module,
-                                   "present": float(np.mean(sig.gyr_valid))
-                                   if sig.gyr_valid is not None else 1.0,
+                                   "present": float(np.mean(received)),
+                                   "gyro_clipped": round(clipped, 3),
                                    "gravity_m_s2": round(g, 3), "still": still,
                                    "max_rotation_rad_s": round(motion, 3),
                                    "field_norm_uT": None if mag is None else round(mag, 2)}

@@ -197,3 +197,37 @@ def test_guided_figure_eight_calibration_through_the_live_link(tmp_path: Path) -
             c.post("/api/live/stop")
     finally:
         emu.stop()
+
+
+def test_the_check_counts_a_clipping_gyro_apart_from_lost_frames(tmp_path: Path) -> None:
+    """The paper's ±250 °/s suit walking: its shank frames all arrive (the check's share of
+    frames received stays ≈ 100 %), and the clipping is reported on its own, not as lost
+    frames; the pelvis never clips. (The check once counted clipped frames as missing: 60–84 %
+    "received" on a suit that lost nothing.)"""
+    from hardware.emulator import Emulator
+
+    emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False,
+                   profile="paper_hardware")
+    emu.start()
+    try:
+        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv, \
+                srv.client() as c:
+            assert c.post("/api/live/start", json={}).status_code == 201
+            deadline = time.monotonic() + 40
+            clipped: dict[str, Any] = {}
+            while time.monotonic() < deadline:
+                time.sleep(0.5)
+                check = c.get("/api/live/check")
+                if check.status_code != 200 or not check.json()["modules"]:
+                    continue
+                mods = check.json()["modules"]
+                if mods.get("right_shank", {}).get("gyro_clipped", 0) > 0:
+                    clipped = mods
+                    break
+            assert clipped, "the walking paper suit's shank never clipped"
+            assert clipped["right_shank"]["present"] >= 0.95, clipped["right_shank"]
+            assert clipped["pelvis"]["gyro_clipped"] == 0.0
+            assert all(m["present"] >= 0.95 for m in clipped.values()), clipped
+            c.post("/api/live/stop")
+    finally:
+        emu.stop()

@@ -11,7 +11,10 @@ function level(cls, text, tip) { return h("td", { class: `lvl lvl-${cls}`, title
 function presentCell(m) {
   const p = Number(m.present);
   const text = `${Math.round(100 * p)} %`;
-  return level(p >= 0.95 ? "ok" : p >= 0.5 ? "warn" : "bad", text, "share of frames received");
+  // a clipping gyro is a range problem, not a lost frame: said in the tip (and on the link bar)
+  const clipped = Number(m.gyro_clipped) > 0
+    ? `; the gyro clipped at its range in ${Math.round(100 * Number(m.gyro_clipped))} % of them` : "";
+  return level(p >= 0.95 ? "ok" : p >= 0.5 ? "warn" : "bad", text, `share of frames received${clipped}`);
 }
 function stillCell(m) { return m.still ? level("ok", "still") : level("warn", "moving", "stand still for the check"); }
 function gravityCell(m) {
