@@ -209,3 +209,32 @@ def wait_ready(client: httpx.Client, session_id: str, timeout_s: float = 120.0
             return detail
         time.sleep(0.05)
     raise TimeoutError(f"session {session_id} not ready: {detail}")
+
+
+def live_check_until(data_dir: Path, emulator: Any, until: Any, timeout_s: float
+                     ) -> dict[str, Any]:
+    """Start a server whose live source is ``emulator`` (an ``hardware.emulator.Emulator``,
+    not started yet), start a capture and poll ``/api/live/check`` every 0.5 s until
+    ``until(check)`` holds: that check. The emulator and the server are stopped afterwards;
+    AssertionError (with the last check) if it never holds within ``timeout_s``."""
+    emulator.start()
+    try:
+        with ServerProcess(data_dir, args=["--serial-port", emulator.path]) as srv, \
+                srv.client() as c:
+            assert c.post("/api/live/start", json={}).status_code == 201
+            deadline = time.monotonic() + timeout_s
+            check: dict[str, Any] = {}
+            try:
+                while time.monotonic() < deadline:
+                    time.sleep(0.5)
+                    r = c.get("/api/live/check")
+                    if r.status_code != 200:
+                        continue
+                    check = r.json()
+                    if until(check):
+                        return check
+                raise AssertionError(f"the live check never showed it: {check}")
+            finally:
+                c.post("/api/live/stop")
+    finally:
+        emulator.stop()

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import websockets
-from _server import ServerProcess
+from _server import ServerProcess, live_check_until
 
 from app.importers.session_format import import_session
 
@@ -208,26 +208,10 @@ def test_the_check_counts_a_clipping_gyro_apart_from_lost_frames(tmp_path: Path)
 
     emu = Emulator(mode="at", link=tmp_path / "suit.tty", register=False,
                    profile="paper_hardware")
-    emu.start()
-    try:
-        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv, \
-                srv.client() as c:
-            assert c.post("/api/live/start", json={}).status_code == 201
-            deadline = time.monotonic() + 40
-            clipped: dict[str, Any] = {}
-            while time.monotonic() < deadline:
-                time.sleep(0.5)
-                check = c.get("/api/live/check")
-                if check.status_code != 200 or not check.json()["modules"]:
-                    continue
-                mods = check.json()["modules"]
-                if mods.get("right_shank", {}).get("gyro_clipped", 0) > 0:
-                    clipped = mods
-                    break
-            assert clipped, "the walking paper suit's shank never clipped"
-            assert clipped["right_shank"]["present"] >= 0.95, clipped["right_shank"]
-            assert clipped["pelvis"]["gyro_clipped"] == 0.0
-            assert all(m["present"] >= 0.95 for m in clipped.values()), clipped
-            c.post("/api/live/stop")
-    finally:
-        emu.stop()
+    check = live_check_until(
+        tmp_path / "data", emu,
+        lambda c: c["modules"].get("right_shank", {}).get("gyro_clipped", 0) > 0, 40)
+    clipped = check["modules"]
+    assert clipped["right_shank"]["present"] >= 0.95, clipped["right_shank"]
+    assert clipped["pelvis"]["gyro_clipped"] == 0.0
+    assert all(m["present"] >= 0.95 for m in clipped.values()), clipped

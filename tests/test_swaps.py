@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _server import ServerProcess
+from _server import ServerProcess, live_check_until
 
 from fusion import synthetic
 from fusion.recording import Recording
@@ -75,27 +75,15 @@ def test_the_live_check_names_a_swap_once_the_subject_walks(tmp_path: Path) -> N
 
     emu = Emulator(mode="at", recording=_swapped("left_shank", "right_shank"),
                    link=tmp_path / "swapped.tty", register=False)
-    emu.start()
-    try:
-        with ServerProcess(tmp_path / "data", args=["--serial-port", emu.path]) as srv, \
-                srv.client() as c:
-            assert c.post("/api/live/start", json={}).status_code == 201
-            deadline = time.monotonic() + 30
-            check: dict = {}
-            while time.monotonic() < deadline:
-                time.sleep(0.5)
-                check = c.get("/api/live/check").json()
-                swaps = check.get("swaps")
-                if swaps and swaps["walking"] and swaps["suspects"]:
-                    break
-            else:
-                raise AssertionError(f"no swap suspected while walking: {check}")
-            # the same check lists it among its problems and is not ready (the next check may
-            # already see the emulated subject standing, and then it does not judge)
-            assert any("swapped" in p for p in check["problems"]) and not check["ready"]
-            c.post("/api/live/stop")
-    finally:
-        emu.stop()
+
+    def suspected(check: dict) -> bool:
+        swaps = check.get("swaps")
+        return bool(swaps and swaps["walking"] and swaps["suspects"])
+
+    check = live_check_until(tmp_path / "data", emu, suspected, 30)
+    # the same check lists it among its problems and is not ready (the next check may
+    # already see the emulated subject standing, and then it does not judge)
+    assert any("swapped" in p for p in check["problems"]) and not check["ready"]
 
 
 def test_the_live_check_of_a_correct_suit_suspects_nothing(tmp_path: Path) -> None:
