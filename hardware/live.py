@@ -253,8 +253,10 @@ class LiveFusion:
             chunk_q[seg] = q
             chunk_samples[seg] = self._knee_samples(sig, filt.gyro_offset_rad_s, frame_s, dt)
             t_last = float(sig.time_s[-1])
-            if sig.gyr_valid is not None and not np.all(sig.gyr_valid):
-                self._saturated_at[seg] = float(sig.time_s[~sig.gyr_valid][-1])
+            if sig.gyr_valid is not None:  # flagged but received = clipped (absent ≠ clipped)
+                clipped = np.all(np.isfinite(sig.gyr_increment_rad), axis=1) & ~sig.gyr_valid
+                if np.any(clipped):
+                    self._saturated_at[seg] = float(sig.time_s[clipped][-1])
             if np.any(filt.diagnostics.flags & F_MAG_DISTURBED):
                 disturbed.append(seg)
         hinge = self._hinge  # this chunk's orientations are of the filters it ran on

@@ -389,7 +389,14 @@ def test_a_clipping_gyro_is_reported_while_it_clips() -> None:
             at_rest_after |= set(state.gyro_saturated)
     assert {"right_shank", "left_shank"} <= seen and "pelvis" not in seen, seen
     assert not at_rest_before and not at_rest_after, (at_rest_before, at_rest_after)
+    # ±2000 °/s: nothing clips — and a module missing from some frames (the radio lost its
+    # block) is absent, not clipping, in chunks of several frames as the server pushes them
+    from dataclasses import replace
+
     clean = LiveFusion(cals())
-    for f in through_the_wire(list(device_stream(walk().recording, default_config("at"),
-                                                 loop=False))):
-        assert not clean.push([f]).gyro_saturated  # ±2000 °/s: nothing clips
+    wire = through_the_wire(list(device_stream(walk().recording, default_config("at"),
+                                               loop=False)))
+    holey = [replace(f, modules={i: b for i, b in f.modules.items() if i != 5})
+             if isinstance(f, DataFrame) and k % 4 == 1 else f for k, f in enumerate(wire)]
+    for k in range(0, len(holey), 4):
+        assert not clean.push(holey[k:k + 4]).gyro_saturated
