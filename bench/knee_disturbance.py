@@ -47,6 +47,7 @@ from fusion import (
     synthetic,
 )
 from fusion.agreement import align_heading
+from fusion.conventions import KNEE_CHAINS
 from fusion.hinge_heading import DEFAULT_WINDOW_S, constraint_knee_angles
 from fusion.joint_axis import constraint_knee_flexion
 from fusion.rotations import FloatArray
@@ -55,8 +56,7 @@ PROFILES: tuple[str, ...] = ("clean", "paper_hardware")
 STRENGTHS_UT: tuple[float, ...] = (0.0, 12.0, 30.0)
 METHODS: tuple[str, ...] = ("9-axis", "hinge 9ax", "hinge 6ax")
 LIVE_METHODS: tuple[str, ...] = ("live 9-axis", "live hinge")
-_KNEE_SEGMENTS = {"left_knee": ("left_thigh", "left_shank"),
-                  "right_knee": ("right_thigh", "right_shank")}
+_KNEE_SEGMENTS = {knee: (thigh, shank) for knee, thigh, shank in KNEE_CHAINS}
 
 
 @dataclass(frozen=True)

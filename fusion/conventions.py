@@ -54,6 +54,10 @@ JOINTS: Final[tuple[Joint, ...]] = tuple(
     )
 )
 
+#: (knee, thigh, shank) for each knee: the hinges of the constraint methods.
+KNEE_CHAINS: Final[tuple[tuple[str, str, str], ...]] = tuple(
+    (j.name, j.proximal, j.distal) for j in JOINTS if j.kind == "knee")
+
 #: Clinical names of the three joint angles, per joint kind (JCS order: e1, e2, e3).
 JOINT_ANGLE_NAMES: Final[dict[str, tuple[str, str, str]]] = {
     "hip": ("flexion", "adduction", "internal_rotation"),

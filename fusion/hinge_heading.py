@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fusion.chain import ChainAlignment, joint_angles, segment_orientations
-from fusion.conventions import JOINTS
+from fusion.conventions import JOINTS, KNEE_CHAINS
 from fusion.rotations import FloatArray, quat_about_z, quat_multiply, wrap_angle
 
 __all__ = [
@@ -75,8 +75,6 @@ DEFAULT_MIN_WEIGHT: Final = 0.1
 #: the paper-hardware profile saturated swings alone reach 4–7°, and are flagged too.
 DEVIATION_FLAG_DEG: Final = 5.0
 
-_KNEES: Final = (("left_knee", "left_thigh", "left_shank"),
-                 ("right_knee", "right_thigh", "right_shank"))
 
 
 @dataclass(frozen=True)
@@ -289,7 +287,7 @@ def constraint_knee_angles(sensor_quat: Mapping[str, FloatArray], alignment: Cha
     """
     angles: dict[str, FloatArray] = {}
     headings: dict[str, HingeHeading] = {}
-    for knee, thigh, shank in _KNEES:
+    for knee, thigh, shank in KNEE_CHAINS:
         if (knee not in axes or thigh not in sensor_quat or shank not in sensor_quat
                 or thigh not in alignment.segment_in_sensor
                 or shank not in alignment.segment_in_sensor):

@@ -37,6 +37,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fusion.conventions import KNEE_CHAINS
 from fusion.recording import ModuleSignals, Recording
 from fusion.rest import gyro_offset, initial_still_period
 from fusion.rotations import FloatArray, wrap_angle
@@ -73,9 +74,6 @@ MIN_RATE_RAD_S: Final = 0.2
 MAX_SAMPLES: Final = 4000
 #: A projected acceleration shorter than this (m/s²) has no reliable direction.
 MIN_PROJECTED_ACC_M_S2: Final = 1.0
-
-_KNEES: Final = (("left_knee", "left_thigh", "left_shank"),
-                 ("right_knee", "right_thigh", "right_shank"))
 
 
 @dataclass(frozen=True)
@@ -511,7 +509,7 @@ def constraint_knee_flexion(recording: Recording, *, still: tuple[int, int] | No
     """
     out: dict[str, HingeFlexion] = {}
     mods: Mapping[str, ModuleSignals] = recording.modules
-    for knee, thigh, shank in _KNEES:
+    for knee, thigh, shank in KNEE_CHAINS:
         if thigh not in mods or shank not in mods:
             continue
         s1, s2 = mods[thigh], mods[shank]

@@ -29,7 +29,7 @@ from fusion import (
     segment_orientations,
 )
 from fusion.chain import ChainAlignment
-from fusion.conventions import GRAVITY_M_S2, JOINTS
+from fusion.conventions import GRAVITY_M_S2, JOINTS, KNEE_CHAINS
 from fusion.estimate import still_field
 from fusion.hinge_heading import apply_heading_offset
 from fusion.kernel import F_MAG_DISTURBED
@@ -38,7 +38,7 @@ from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
 from hardware.decoded import frames_to_recording
 from hardware.frames import ConfigFrame, DataFrame, DeviceConfig, Frame
-from hardware.live_hinge import KNEES, KneeSamples, LiveHingeKnees
+from hardware.live_hinge import KneeSamples, LiveHingeKnees
 
 __all__ = ["LiveFusion", "LiveState"]
 
@@ -283,7 +283,7 @@ class LiveFusion:
         assert self._hinge is not None and self._alignment is not None
         out: dict[str, FloatArray] = {}
         offsets, flexion = self._hinge.offsets_rad(), self._hinge.flexion_deg()
-        for knee, thigh, shank in KNEES:
+        for knee, thigh, shank in KNEE_CHAINS:
             delta = offsets.get(knee)
             if delta is None or knee not in flexion or thigh not in sensor or shank not in sensor:
                 continue

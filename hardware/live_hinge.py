@@ -22,16 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fusion.conventions import KNEE_CHAINS
 from fusion.hinge_heading import DEFAULT_WINDOW_S, HingeHeadingTracker
 from fusion.joint_axis import MIN_RATE_RAD_S, HingeFlexionTracker, hinge_flexion
 from fusion.rotations import FloatArray
 
-__all__ = ["KNEES", "KneeSamples", "LiveHingeKnees"]
+__all__ = ["KneeSamples", "LiveHingeKnees"]
 
 log = logging.getLogger("gaitdash.live")
 
-#: (knee, thigh, shank)
-KNEES = (("left_knee", "left_thigh", "left_shank"), ("right_knee", "right_thigh", "right_shank"))
 #: at most this much of the stream (s) is kept while a knee waits for motion: a patient who
 #: stands for an hour keeps the rest and the last minute, not the hour
 MAX_BUFFER_S = 60.0
@@ -75,12 +74,12 @@ class LiveHingeKnees:
         self.rate_hz = rate_hz
         self.axis_motion_s = axis_motion_s
         self.window_s = window_s
-        self._held: dict[str, list[tuple[KneeSamples, KneeSamples]]] = {k: [] for k, _, _ in KNEES}
-        self._moving_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEES}
-        self._held_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEES}
+        self._held: dict[str, list[tuple[KneeSamples, KneeSamples]]] = {
+            k: [] for k, _, _ in KNEE_CHAINS}
+        self._moving_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEE_CHAINS}
+        self._held_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEE_CHAINS}
         self._knees: dict[str, _Knee] = {}
         self._failed: set[str] = set()
-        self._flexion: dict[str, float] = {}
 
     def buffered_samples(self) -> dict[str, int]:
         """Per knee still waiting for its hinge, the samples held for it (bounded by
@@ -94,12 +93,12 @@ class LiveHingeKnees:
 
     def flexion_deg(self) -> dict[str, float]:
         """The newest magnetometer-free flexion per identified knee (deg, zero at the rest)."""
-        return dict(self._flexion)
+        return {k: kn.flexion.flexion_deg for k, kn in self._knees.items()}
 
     def push(self, samples: Mapping[str, KneeSamples], quats: Mapping[str, FloatArray]) -> None:
         """One chunk: per segment its samples and orientations (N,4), the same frames for
         every segment."""
-        for knee, thigh, shank in KNEES:
+        for knee, thigh, shank in KNEE_CHAINS:
             if knee in self._failed or not all(s in quats and s in samples
                                                for s in (thigh, shank)):
                 continue
@@ -111,10 +110,9 @@ class LiveHingeKnees:
             if kn is None:
                 self._hold(knee, thigh, shank, s1, s2)
                 continue
-            flex = kn.flexion.update(s1.gyr, s1.acc, s2.gyr, s2.acc, s2.dt,
-                                     gyr_ok=s1.gyr_ok & s2.gyr_ok, acc_ok=s1.acc_ok & s2.acc_ok)
+            kn.flexion.update(s1.gyr, s1.acc, s2.gyr, s2.acc, s2.dt,
+                              gyr_ok=s1.gyr_ok & s2.gyr_ok, acc_ok=s1.acc_ok & s2.acc_ok)
             kn.heading.update(quats[thigh], quats[shank], s2.dt)
-            self._flexion[knee] = float(flex[-1])
 
     def _hold(self, knee: str, thigh: str, shank: str, s1: KneeSamples, s2: KneeSamples
               ) -> None:
@@ -158,4 +156,3 @@ class LiveHingeKnees:
             self._failed.add(knee)
             return
         self._knees[knee] = _Knee(flexion, heading)
-        self._flexion[knee] = float(start.flexion_deg[-1])
