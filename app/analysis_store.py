@@ -88,4 +88,4 @@ def analysis_summary(a: Analysis) -> dict[str, Any]:
     }
     quality = {seg: q.to_dict() for seg, q in a.quality.items()}
     return {"agreement": agreement, "quality": quality, "notes": list(a.notes),
-            "settings": a.settings.to_dict()}
+            "withheld": dict(a.withheld), "settings": a.settings.to_dict()}

@@ -114,6 +114,10 @@ class Analysis:
     #: al. 2017): a joint-angle method beside the 9-axis one, robust to a local field at
     #: either module; needs the chain alignment and the knee's hinge axes
     constraint_knee_angles_deg: dict[str, FloatArray] = field(default_factory=dict)
+    #: what could not be computed and exactly why, naming the module: ``{"joint_angles":
+    #: reason}`` (the 3D body needs the same alignment); empty when everything was computed.
+    #: The page shows it instead of a silent "ready".
+    withheld: dict[str, str] = field(default_factory=dict)
 
 
 def _dropped_frames(sig: ModuleSignals) -> int:
@@ -203,17 +207,22 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     quats = {seg: e.quat for seg, e in estimates.items()}
     first = next(iter(recording.modules.values()))
     alignment: ChainAlignment | None = None
+    withheld: dict[str, str] = {}
     if not _shares_time_base(recording):
-        notes.append("modules do not share one time base: joint angles not computed")
+        withheld["joint_angles"] = "modules do not share one time base: joint angles not " \
+            "computed"
     elif "pelvis" not in estimates:
-        notes.append("no pelvis module: the body frame, and so joint angles, need it")
+        withheld["joint_angles"] = "no pelvis module: the body frame, and so joint angles, " \
+            "need it"
     elif (still := _common_still(estimates)) is None:
-        notes.append("no common initial still period: joint angles not computed "
-                     "(the sensor-to-segment alignment needs the upright posture)")
+        withheld["joint_angles"] = ("no common initial still period: joint angles not "
+                                    "computed (the sensor-to-segment alignment needs the "
+                                    "upright posture)")
     else:
         moving = np.zeros(first.n_samples, bool)
         moving[still[1]:] = True
         alignment = align_chain(quats, still, moving=moving if refine_heading else None)
+    notes.extend(withheld.values())
 
     refs, offsets = _aligned_references(recording, estimates)
     ours_cmp: dict[str, FloatArray] = quats
@@ -271,6 +280,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         still_periods_s=_still_periods(recording),
         constraint_knee_flexion_deg=constraint,
         constraint_knee_angles_deg=constraint_3d,
+        withheld=withheld,
     )
 
 
