@@ -23,6 +23,8 @@ from fusion.agreement import (
     bland_altman,
     compare_orientations,
 )
+from fusion.alignment_window import find_alignment_windows
+from fusion.body_headings import HeadingCheck, constrain_headings, lateral_heading
 from fusion.calibration import check_field
 from fusion.chain import (
     ChainAlignment,
@@ -32,13 +34,19 @@ from fusion.chain import (
     segment_orientations,
     trajectory_points,
 )
-from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS
+from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS, KNEE_CHAINS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
+from fusion.functional_axes import SegmentAxis, knee_hinge_axes, leg_axes
 from fusion.hinge_heading import constraint_knee_angles, hinge_heading_deviation_deg
-from fusion.joint_axis import constraint_knee_flexion
+from fusion.joint_axis import (
+    HingeAxes,
+    HingeFlexion,
+    constraint_knee_flexion,
+    identify_hinge_axes,
+)
 from fusion.recording import ModuleSignals, Recording
-from fusion.rest import detect_still
+from fusion.rest import detect_still, gyro_offset, still_mask
 from fusion.rotations import FloatArray, euler_zyx
 from fusion.settings import FilterSettings
 
@@ -69,9 +77,23 @@ class QualityFlags:
     #: (:func:`fusion.hinge_heading.hinge_heading_offset`): a field turned at either module
     #: shows here even when its strength and dip did not change; None without the hinge
     hinge_heading_deviation_deg: float | None = None
+    #: leg modules: how far (deg) the module's heading is from its neighbours' by the body's
+    #: constraints (:mod:`fusion.body_headings`), and whether its joints use the constraint
+    #: heading instead of its magnetometer's; None where it could not be checked
+    heading_check: HeadingCheck | None = None
+    #: leg modules: the flexion axis identified from walking (:mod:`fusion.functional_axes`)
+    flexion_axis: SegmentAxis | None = None
+    #: where this module was aligned when not on the common window (a module that fidgeted)
+    alignment_note: str | None = None
 
     def to_dict(self) -> dict[str, object]:
-        return dict(self.__dict__)
+        d = dict(self.__dict__)
+        d["heading_check"] = None if self.heading_check is None else self.heading_check.to_dict()
+        a = self.flexion_axis
+        d["flexion_axis"] = None if a is None else {
+            "axis": [float(x) for x in a.axis], "planarity": a.planarity,
+            "swing_deg": a.swing_deg, "sign_source": a.sign_source}
+        return d
 
 
 @dataclass(frozen=True)
@@ -118,6 +140,9 @@ class Analysis:
     #: reason}`` (the 3D body needs the same alignment); empty when everything was computed.
     #: The page shows it instead of a silent "ready".
     withheld: dict[str, str] = field(default_factory=dict)
+    #: each knee's signed hinge axes (thigh ``j1``, shank ``j2`` sensor frames) behind the
+    #: ``constraint_knee_*`` fields
+    hinge_axes: dict[str, HingeAxes] = field(default_factory=dict)
 
 
 def _dropped_frames(sig: ModuleSignals) -> int:
@@ -155,15 +180,6 @@ def _field_warnings(sig: ModuleSignals, calibration: CalibrationRecord | None,
         return []
     return check_field(calibration, sig.mag, sig.specific_force(), still,
                        mag_valid=sig.mag_valid, acc_valid=sig.acc_valid)
-
-
-def _common_still(estimates: Mapping[str, ModuleEstimate]) -> tuple[int, int] | None:
-    stills = [e.still for e in estimates.values()]
-    if not stills or any(s is None for s in stills):
-        return None
-    start = max(s[0] for s in stills if s is not None)
-    stop = min(s[1] for s in stills if s is not None)
-    return (start, stop) if stop - start >= 10 else None
 
 
 def _shares_time_base(rec: Recording) -> bool:
@@ -206,22 +222,45 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
 
     quats = {seg: e.quat for seg, e in estimates.items()}
     first = next(iter(recording.modules.values()))
+    rate_hz = float(1.0 / np.median(np.diff(first.time_s))) if first.n_samples > 1 else 1.0
     alignment: ChainAlignment | None = None
     withheld: dict[str, str] = {}
+    checks: dict[str, HeadingCheck] = {}
+    axes: dict[str, SegmentAxis] = {}
+    own_window: dict[str, str] = {}
+    chain_quats = quats
     if not _shares_time_base(recording):
         withheld["joint_angles"] = "modules do not share one time base: joint angles not " \
             "computed"
     elif "pelvis" not in estimates:
         withheld["joint_angles"] = "no pelvis module: the body frame, and so joint angles, " \
             "need it"
-    elif (still := _common_still(estimates)) is None:
-        withheld["joint_angles"] = ("no common initial still period: joint angles not "
-                                    "computed (the sensor-to-segment alignment needs the "
-                                    "upright posture)")
     else:
-        moving = np.zeros(first.n_samples, bool)
-        moving[still[1]:] = True
-        alignment = align_chain(quats, still, moving=moving if refine_heading else None)
+        moving = _moving(recording.modules["pelvis"])
+        windows = find_alignment_windows({s: recording.modules[s] for s in estimates}, quats,
+                                         moving)
+        if windows.main is None or windows.missing:
+            why = "; ".join(f"{_label(recording, s)}: {w}" for s, w in windows.missing.items())
+            withheld["joint_angles"] = ("no upright still window to align the segments on "
+                                        f"({why}): joint angles not computed")
+        else:
+            main = windows.main
+            for side in ("left", "right"):
+                axes.update(leg_axes(quats, side, moving, main,
+                                     {s: recording.modules[s].gyro_rates() for s in quats}))
+            body = constrain_headings(quats, axes, moving, rate_hz)
+            chain_quats, checks = body.sensor_quat, body.checks
+            own_window = windows.own_window
+            shared = windows.per_segment["pelvis"]
+            alignment = align_chain(
+                chain_quats, shared, moving=moving if refine_heading else None,
+                windows={s: w for s, w in windows.per_segment.items() if w != shared},
+                right_earth=_right_from_legs(chain_quats, axes, shared))
+            for seg, chk in checks.items():
+                if chk.replaced:
+                    notes.append(_replaced_note(recording, seg, chk))
+            for seg, why in own_window.items():
+                notes.append(f"{_label(recording, seg)} {why}")
     notes.extend(withheld.values())
 
     refs, offsets = _aligned_references(recording, estimates)
@@ -234,7 +273,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     ref_segs: dict[str, FloatArray] = {}
     ref_angles: dict[str, FloatArray] = {}
     if alignment is not None:
-        segs = segment_orientations(quats, alignment)
+        segs = segment_orientations(chain_quats, alignment)
         angles = joint_angles(segs)
         ours_cmp = panel_orientations(segs, alignment)
         ref_segs = segment_orientations(refs, alignment)
@@ -244,13 +283,14 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     constraint: dict[str, FloatArray] = {}
     constraint_3d: dict[str, FloatArray] = {}
     deviation: dict[str, float] = {}
-    if constraint_knees and _shares_time_base(recording):
-        knees = constraint_knee_flexion(recording, still=_common_still(estimates))
+    knees: dict[str, HingeFlexion] = {}
+    if constraint_knees and alignment is not None:
+        knees = constraint_knee_flexion(recording, still=alignment.still,
+                                        axes=_knee_axes(recording, axes, alignment.still))
         constraint = {k: v.flexion_deg for k, v in knees.items()}
-        if alignment is not None and knees and first.n_samples > 1:
-            rate_hz = float(1.0 / np.median(np.diff(first.time_s)))
+        if knees and first.n_samples > 1:
             constraint_3d, headings = constraint_knee_angles(
-                quats, alignment, {k: (v.axes.j1, v.axes.j2) for k, v in knees.items()},
+                chain_quats, alignment, {k: (v.axes.j1, v.axes.j2) for k, v in knees.items()},
                 rate_hz)
             for knee, hh in headings.items():
                 deviation[knee.replace("knee", "shank")] = hinge_heading_deviation_deg(hh)
@@ -264,7 +304,9 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         euler_deg={seg: np.degrees(euler_zyx(q)) for seg, q in ours_cmp.items()},
         trajectories={seg: trajectory_points(q) for seg, q in quats.items()},
         quality={seg: replace(_quality(recording.modules[seg], e, settings.mag_norm_tolerance > 0),
-                              hinge_heading_deviation_deg=deviation.get(seg))
+                              hinge_heading_deviation_deg=deviation.get(seg),
+                              heading_check=checks.get(seg), flexion_axis=axes.get(seg),
+                              alignment_note=own_window.get(seg))
                  for seg, e in estimates.items()},
         alignment=alignment,
         segment_quat=segs,
@@ -281,7 +323,75 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         constraint_knee_flexion_deg=constraint,
         constraint_knee_angles_deg=constraint_3d,
         withheld=withheld,
+        hinge_axes={k: v.axes for k, v in knees.items()},
     )
+
+
+def _label(recording: Recording, seg: str) -> str:
+    sig = recording.modules.get(seg)
+    name = seg.replace("_", " ").capitalize()
+    return f"{name} ({sig.module})" if sig is not None and sig.module != seg else name
+
+
+def _moving(pelvis: ModuleSignals) -> np.ndarray:
+    """Samples outside the pelvis' rests: the walk (and turns), where the legs swing."""
+    gyr, acc = pelvis.gyro_rates(), pelvis.specific_force()
+    if gyr is None or acc is None or pelvis.n_samples < 2:
+        return np.zeros(pelvis.n_samples, bool)
+    return ~still_mask(gyr, acc, pelvis.time_s, gyr_valid=pelvis.gyr_valid,
+                       acc_valid=pelvis.acc_valid)
+
+
+def _right_from_legs(quats: Mapping[str, FloatArray], axes: Mapping[str, SegmentAxis],
+                     still: tuple[int, int]) -> FloatArray | None:
+    """The body's right (ENU) at the still window from the legs' signed flexion axes, or None
+    with fewer than two legs' worth (two segments)."""
+    z = [lateral_heading(quats[s][still[0]:still[1]], a.axis).sum()
+         for s, a in axes.items() if s in quats]
+    if len(z) < 2:
+        return None
+    units = [v / abs(v) for v in z if abs(v) > 0]
+    m = complex(np.sum(units)) if units else 0j
+    return None if abs(m) < 1e-6 else np.array([m.real, m.imag, 0.0]) / abs(m)
+
+
+def _knee_axes(recording: Recording, axes: Mapping[str, SegmentAxis], still: tuple[int, int]
+               ) -> dict[str, HingeAxes]:
+    """Each knee's signed hinge axes: Seel's gyro pair where it agrees with the inclination
+    axes, else those (:func:`fusion.functional_axes.knee_hinge_axes`)."""
+    out: dict[str, HingeAxes] = {}
+    for knee, th, sh in KNEE_CHAINS:
+        if th not in axes or sh not in axes:
+            continue
+        g1, g2 = recording.modules[th].gyro_rates(), recording.modules[sh].gyro_rates()
+        gyro: HingeAxes | None = None
+        if g1 is not None and g2 is not None:
+            try:
+                gyro = identify_hinge_axes(g1 - gyro_offset(g1, still), g2 - gyro_offset(g2, still),
+                                           valid=_both(recording.modules[th].gyr_valid,
+                                                       recording.modules[sh].gyr_valid))
+            except ValueError:
+                gyro = None
+        j1, j2, _ = knee_hinge_axes(axes[th], axes[sh], None if gyro is None else gyro.j1,
+                                    None if gyro is None else gyro.j2)
+        out[knee] = HingeAxes(j1, j2, float("nan") if gyro is None else gyro.rms_residual_rad_s,
+                              0 if gyro is None else gyro.iterations, axes[th].samples)
+    return out
+
+
+def _both(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+    if a is None:
+        return b
+    return a if b is None else a & b
+
+
+def _replaced_note(recording: Recording, seg: str, chk: HeadingCheck) -> str:
+    parts = ", ".join(f"{abs(d):.0f}° from the {n.replace('_', ' ')}"
+                      for n, d in chk.deviation_deg.items() if np.isfinite(d))
+    ref = (chk.reference or "").replace("_", " ")
+    return (f"{_label(recording, seg)}: its magnetometer heading contradicts the body "
+            f"({parts}): its joints use the heading the {ref} and their joint constraint "
+            "give")
 
 
 def _still_periods(recording: Recording) -> tuple[tuple[float, float], ...]:

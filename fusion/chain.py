@@ -49,6 +49,7 @@ __all__ = [
 #: Mounting convention of the pelvis module (M1): its sensor +x axis points anterior. Only
 #: the horizontal part of this axis matters, so the module may be tilted on the sacrum.
 PELVIS_FORWARD_AXIS = np.array([1.0, 0.0, 0.0])
+EARTH_UP = np.array([0.0, 0.0, 1.0])
 
 
 def mean_quaternion(q: FloatArray) -> FloatArray:
@@ -119,21 +120,50 @@ class ChainAlignment:
 def align_chain(q_sensors: Mapping[str, FloatArray], still: tuple[int, int], *,
                 pelvis: str = "pelvis",
                 pelvis_forward_axis: FloatArray = PELVIS_FORWARD_AXIS,
-                moving: np.ndarray | None = None) -> ChainAlignment:
+                moving: np.ndarray | None = None,
+                windows: Mapping[str, tuple[int, int]] | None = None,
+                right_earth: FloatArray | None = None) -> ChainAlignment:
     """Calibrate every segment from the upright still posture ``still`` (sample range).
 
-    ``moving`` (a mask of walking samples) refines the heading from the walking direction.
+    Args:
+        moving: a mask of walking samples: refines the heading from the walking direction.
+        windows: per segment, its own still window where it differs from ``still`` (a module
+            that fidgeted there, :mod:`fusion.alignment_window`): it is aligned to the body
+            frame of that moment, which the pelvis (aligned on ``still``) gives.
+        right_earth: the body's right (ENU, at ``still``) when known from the legs
+            (:mod:`fusion.functional_axes`): the body frame's heading then needs no mounting
+            convention for the pelvis module (an Xsens pelvis sensor's +x points up).
     """
-    s0, s1 = still
-    q_still = {seg: mean_quaternion(q[s0:s1]) for seg, q in q_sensors.items()}
+    windows = dict(windows or {})
+    win = {seg: windows.get(seg, still) for seg in q_sensors}
+    q_still = {seg: mean_quaternion(q[win[seg][0]:win[seg][1]]) for seg, q in q_sensors.items()}
     if pelvis not in q_still:
         raise ValueError("the body frame needs the pelvis module")
-    q_body = body_frame(rotate(q_still[pelvis], pelvis_forward_axis))
-    offsets = {seg: quat_multiply(quat_conjugate(q), q_body) for seg, q in q_still.items()}
+    if right_earth is not None:
+        forward = np.cross(EARTH_UP, np.asarray(right_earth, dtype=np.float64))
+    else:
+        forward = rotate(q_still[pelvis], pelvis_forward_axis)
+    q_body = body_frame(forward)
+
+    def offsets_for(q_body: FloatArray) -> dict[str, FloatArray]:
+        pelvis_offset = quat_multiply(quat_conjugate(q_still[pelvis]), q_body)
+        out = {}
+        for seg, q in q_still.items():
+            if win[seg] == win[pelvis]:
+                out[seg] = quat_multiply(quat_conjugate(q), q_body)
+                continue
+            w0, w1 = win[seg]  # the body frame then: the pelvis segment's heading, upright
+            pelvis_then = quat_multiply(mean_quaternion(q_sensors[pelvis][w0:w1]),
+                                        pelvis_offset)
+            out[seg] = quat_multiply(quat_conjugate(q),
+                                     body_frame(rotate(pelvis_then, [1.0, 0.0, 0.0])))
+        return out
+
+    offsets = offsets_for(q_body)
     if moving is not None and np.count_nonzero(moving) > 10:
         segs = segment_orientations(q_sensors, ChainAlignment(q_body, offsets, still))
         q_body = walking_heading(segs, q_body, moving)
-        offsets = {seg: quat_multiply(quat_conjugate(q), q_body) for seg, q in q_still.items()}
+        offsets = offsets_for(q_body)
     return ChainAlignment(q_body, offsets, still)
 
 

@@ -120,7 +120,8 @@ def hinge_heading_offset(q_proximal: ArrayLike, q_distal: ArrayLike, j1: ArrayLi
                          still: tuple[int, int] | None = None,
                          window_s: float = DEFAULT_WINDOW_S,
                          outlier_deg: float = DEFAULT_OUTLIER_DEG,
-                         min_weight: float = DEFAULT_MIN_WEIGHT) -> HingeHeading:
+                         min_weight: float = DEFAULT_MIN_WEIGHT,
+                         axes_signed: bool = False) -> HingeHeading:
     """Heading offset of the distal orientation that lines its hinge axis up with the
     proximal one (see the module doc).
 
@@ -134,6 +135,9 @@ def hinge_heading_offset(q_proximal: ArrayLike, q_distal: ArrayLike, j1: ArrayLi
         window_s: triangular window base (s), see :data:`DEFAULT_WINDOW_S`.
         outlier_deg: Tukey biweight cut-off (deg) of the second pass.
         min_weight: see :data:`DEFAULT_MIN_WEIGHT`.
+        axes_signed: both axes point the same way along the joint (e.g. both to the body's
+            right, :func:`fusion.functional_axes.leg_axes`): without ``still``, δ is then
+            absolute over the full turn, not folded into ±90°.
     """
     if window_s <= 0.0 or outlier_deg <= 0.0 or rate_hz <= 0.0:
         raise ValueError("window_s, outlier_deg and rate_hz must be positive")
@@ -163,8 +167,8 @@ def hinge_heading_offset(q_proximal: ArrayLike, q_distal: ArrayLike, j1: ArrayLi
         idx = np.arange(z.size)
         delta = np.interp(idx, idx[ok], delta[ok])
     still_offset = 0.0
-    if still is None:  # absolute: the axis signs decide δ's half-turn; take the nearer one
-        if abs(float(wrap_angle(np.median(delta)))) > 0.5 * np.pi:
+    if still is None:  # absolute: the axis signs decide δ's half-turn
+        if not axes_signed and abs(float(wrap_angle(np.median(delta)))) > 0.5 * np.pi:
             delta = delta - np.pi
     elif still[1] > still[0]:
         s = zw[still[0]:still[1]].sum()

@@ -500,12 +500,16 @@ def _rate_hz(sig: ModuleSignals) -> float:
 
 
 def constraint_knee_flexion(recording: Recording, *, still: tuple[int, int] | None = None,
-                            tau_s: float = DEFAULT_TAU_S) -> dict[str, HingeFlexion]:
+                            tau_s: float = DEFAULT_TAU_S,
+                            axes: Mapping[str, HingeAxes] | None = None
+                            ) -> dict[str, HingeFlexion]:
     """Magnetometer-free knee flexion, per knee whose thigh and shank modules are present.
 
     Returns ``{"left_knee": HingeFlexion, "right_knee": ...}`` (a knee is left out when a
     module lacks gyro/accelerometer, the two do not share a time base, or the leg moved too
     little). ``still`` is the upright still period; by default the thigh's initial rest.
+    ``axes`` per knee: hinge axes identified elsewhere (signed, e.g. the flexion axes of
+    :func:`fusion.functional_axes.leg_axes`), used instead of the gyro identification.
     """
     out: dict[str, HingeFlexion] = {}
     mods: Mapping[str, ModuleSignals] = recording.modules
@@ -526,7 +530,7 @@ def constraint_knee_flexion(recording: Recording, *, still: tuple[int, int] | No
             out[knee] = hinge_flexion(g1, a1, g2, a2, _rate_hz(s1), still=rest,
                                       valid1=s1.gyr_valid, valid2=s2.gyr_valid,
                                       acc_valid1=s1.acc_valid, acc_valid2=s2.acc_valid,
-                                      tau_s=tau_s)
+                                      tau_s=tau_s, axes=(axes or {}).get(knee))
         except ValueError:
             continue
     return out

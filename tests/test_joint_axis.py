@@ -162,9 +162,10 @@ def test_axis_identification_on_an_exact_hinge() -> None:
 @pytest.mark.parametrize("seed", [0, 1])
 def test_constraint_flexion_within_2_deg_clean_and_disturbed(seed: int) -> None:
     """Clean profile, both sides: ≈ 0.8–1.0° RMSE, disturbed or not (no magnetometer is used:
-    the result is bit-identical). The plain 9-axis filter keeps *flexion* within ≈ 1° here
-    too — its heading error (≈ 5° on the disturbed shank) lands in the knee's internal
-    rotation (see the message), so this test shows robustness, not a flexion rescue."""
+    the flexion axes come from the stage-1 inclination, which the field reaches only through
+    the filter's shared gyro-bias integral, < 0.001° here). The plain 9-axis filter keeps
+    *flexion* within ≈ 1° here too — its heading error (≈ 5° on the disturbed shank) lands in
+    the knee's internal rotation (see the message), so this test shows robustness, not a flexion rescue."""
     clean, dist = session(seed), session(seed, disturbed=True)
     cals = suit_calibrations(seed, "clean")
     a_clean = analyse_recording(clean.recording, calibrations=cals)
@@ -174,7 +175,7 @@ def test_constraint_flexion_within_2_deg_clean_and_disturbed(seed: int) -> None:
         truth = clean.truth.joint_angles_deg[knee]
         c_clean = a_clean.constraint_knee_flexion_deg[knee]
         c_dist = a_dist.constraint_knee_flexion_deg[knee]
-        assert np.array_equal(c_clean, c_dist)
+        assert float(np.max(np.abs(c_clean - c_dist))) < 1e-3
         e_c = rmse(c_dist, truth[:, 0])
         e9 = rmse(a_dist.joint_angles_deg[knee][:, 0], truth[:, 0])
         e9_rot = rmse(a_dist.joint_angles_deg[knee][:, 2], truth[:, 2])
@@ -384,8 +385,7 @@ def test_constraint_knee_angles_mutations_fail() -> None:
     an = extended_analysis(0, disturbed=True)
     assert an.alignment is not None
     truth = w.truth.joint_angles_deg["right_knee"]
-    knees = constraint_knee_flexion(w.recording, still=an.alignment.still)
-    ax = knees["right_knee"].axes
+    ax = an.hinge_axes["right_knee"]  # the analysis' hinge (fusion.analysis._knee_axes)
 
     def knee_angles(j1: np.ndarray, j2: np.ndarray) -> np.ndarray:
         assert an.alignment is not None

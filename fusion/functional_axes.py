@@ -1,0 +1,225 @@
+"""Each leg segment's flexion axis from walking, with no magnetometer and no gyro coupling.
+
+Why not Seel's gyro identification (:func:`fusion.joint_axis.identify_hinge_axes`) alone: on
+the real neura-walk recording its cost ``Σ(‖g1×j1‖ − ‖g2×j2‖)²`` is flat — the thigh modules
+turn about the femur's long axis at 1.2 rad/s RMS (soft tissue, hip rotation), as much as they
+flex — and the left knee's identified thigh axis came out 66° from horizontal, its heading
+70–90° from the shank's. A segment's *inclination*, on the other hand, is untouched by a spin
+about its (near-vertical) long axis and by the whole body's turns: in gait it changes almost
+only by flexion about the mediolateral axis. So here the flexion axis ``j`` of one segment is
+the direction, in its sensor frame, about which its up vector ``u(t) = Rᵀ(t)·e_z`` turns: the
+up vector stays in the plane ⟂ ``j`` (``u·j`` ≈ constant ≈ 0 for a horizontal axis), so ``j`` is
+the eigenvector of ``Σ u uᵀ`` with the smallest eigenvalue — the functional-calibration idea
+of Favre et al. 2009 (J. Biomech. 42:2330) and the planar-motion assumption of Seel et al. 2014
+(Sensors 14:6891, their acc-based angle), applied to the stage-1 inclination. The ratio of the
+two smallest eigenvalues (:attr:`SegmentAxis.planarity`) says how planar the motion was
+(0: a perfect plane; neura-walk 0.04–0.08, the synthetic lab ≤ 0.01).
+
+Signs (an eigenvector has none), heading-free:
+
+- **thigh and shank** together: with the right relative sign, the knee angle
+  ``θ_thigh − θ_shank`` of the segments' sagittal inclinations about their axes is one-sided
+  (gait flexes the knee 60°, never hyperextends it by more than a few degrees); with the wrong
+  one it swings ±50° both ways (neura-walk: [−71°, −0.3°] against [−66°, +45°]). The common sign
+  makes the large excursion flexion, which with the axes pointing right (ISB Z) is
+  ``θ_thigh − θ_shank > 0``.
+- **foot** against its shank: the two sagittal rates correlate positively through the gait
+  cycle (the foot follows the shank through swing; neura-walk 0.89–0.91).
+
+The inclination-only knee angle is also a magnetometer-free knee flexion that cannot drift
+(:func:`inclination_knee_flexion`): neura-walk right knee 3.2° RMSE against Vicon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fusion.rotations import FloatArray, quat_conjugate, rotate
+
+__all__ = [
+    "MAX_PLANARITY",
+    "MIN_MOVING_S",
+    "SegmentAxis",
+    "inclination_axis",
+    "inclination_knee_flexion",
+    "leg_axes",
+    "sagittal_angle_deg",
+    "up_in_sensor",
+]
+
+BoolArray = NDArray[np.bool_]
+
+#: Walking (s) the axis needs: several strides, so one odd step does not tilt it.
+MIN_MOVING_S: Final = 3.0
+#: An axis whose :attr:`SegmentAxis.planarity` exceeds this is not used: the segment's
+#: inclination did not turn about one axis (no walking, a rolling foot, a loose strap). The
+#: real walk's worst segment is 0.08, a standing sway with no walk is ≈ 1.
+MAX_PLANARITY: Final = 0.25
+#: The sagittal inclination change (deg, 2nd–98th percentile range) below which a segment did
+#: not swing enough to define an axis.
+MIN_SWING_DEG: Final = 15.0
+#: The knee's sign test must be clear: the chosen pairing's minor excursion (hyperextension,
+#: deg, 2nd percentile) at most this, the other pairing's at least :data:`MIN_WRONG_MINOR_DEG`.
+#: neura-walk 0.3–1° against 45–50°; orientations wrecked by a clipping ±250 °/s gyro under the
+#: plain filter give 31–49° either way, and the legs are then left unsigned.
+MAX_KNEE_MINOR_DEG: Final = 15.0
+MIN_WRONG_MINOR_DEG: Final = 25.0
+
+
+@dataclass(frozen=True)
+class SegmentAxis:
+    """One segment's flexion axis in its sensor frame (unit; pointing to the body's right
+    once :func:`leg_axes` has signed it) and how well the data defined it."""
+
+    axis: FloatArray
+    #: λ_min / λ_mid of the up vector's second moment over the walk (0 = perfectly planar)
+    planarity: float
+    #: 2nd–98th percentile range of the sagittal inclination about the axis (deg)
+    swing_deg: float
+    samples: int
+    #: how the sign was set: "knee excursion", "foot follows shank" or "unsigned"
+    sign_source: str = "unsigned"
+
+    @property
+    def usable(self) -> bool:
+        return self.planarity <= MAX_PLANARITY and self.swing_deg >= MIN_SWING_DEG
+
+
+def up_in_sensor(q: FloatArray) -> FloatArray:
+    """The earth's up direction in sensor axes, ``Rᵀ·e_z`` — heading-free."""
+    q = np.asarray(q, dtype=np.float64)
+    return rotate(quat_conjugate(q), np.broadcast_to([0.0, 0.0, 1.0], (*q.shape[:-1], 3)))
+
+
+def _mean_up(q: FloatArray, still: tuple[int, int]) -> FloatArray:
+    u = up_in_sensor(q[still[0]:still[1]])
+    u = u[np.all(np.isfinite(u), axis=1)]
+    if u.size == 0:
+        raise ValueError("no valid orientation in the still period")
+    m = u.mean(axis=0)
+    return np.asarray(m / np.linalg.norm(m), dtype=np.float64)
+
+
+def sagittal_angle_deg(q: FloatArray, axis: FloatArray, up_still: FloatArray) -> FloatArray:
+    """The segment's rotation about ``axis`` since its still pose, from its inclination alone
+    (deg; positive about ``+axis``, right-handed; NaN where the orientation is). The up vector
+    seen in the sensor turns the other way: from today's to the still one."""
+    u = up_in_sensor(q)
+    j = np.asarray(axis, dtype=np.float64)
+    return np.degrees(np.arctan2(np.cross(u, up_still) @ j,
+                                 u @ up_still - (u @ j) * (up_still @ j)))
+
+
+def inclination_axis(q: FloatArray, moving: BoolArray, still: tuple[int, int]) -> SegmentAxis:
+    """The unsigned flexion axis of one segment (module doc) from its moving samples.
+
+    Raises:
+        ValueError: fewer than 50 valid moving samples.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    u = up_in_sensor(q[moving])
+    u = u[np.all(np.isfinite(u), axis=1)]
+    if u.shape[0] < 50:
+        raise ValueError("too little walking to identify a segment's flexion axis")
+    vals, vecs = np.linalg.eigh(u.T @ u / u.shape[0])
+    axis = np.asarray(vecs[:, 0], dtype=np.float64)
+    planarity = float(vals[0] / max(vals[1], 1e-12))
+    ang = sagittal_angle_deg(q[moving], axis, _mean_up(q, still))
+    ang = ang[np.isfinite(ang)]
+    lo, hi = np.percentile(ang, [2.0, 98.0])
+    return SegmentAxis(axis=axis, planarity=planarity, swing_deg=float(hi - lo),
+                       samples=int(u.shape[0]))
+
+
+def _signed(a: SegmentAxis, sign: float, source: str) -> SegmentAxis:
+    return SegmentAxis(axis=sign * a.axis, planarity=a.planarity, swing_deg=a.swing_deg,
+                       samples=a.samples, sign_source=source)
+
+
+def _knee_angle(q_thigh: FloatArray, q_shank: FloatArray, j_thigh: FloatArray,
+                j_shank: FloatArray, still: tuple[int, int]) -> FloatArray:
+    return (sagittal_angle_deg(q_thigh, j_thigh, _mean_up(q_thigh, still))
+            - sagittal_angle_deg(q_shank, j_shank, _mean_up(q_shank, still)))
+
+
+def inclination_knee_flexion(q_thigh: FloatArray, q_shank: FloatArray, j_thigh: FloatArray,
+                             j_shank: FloatArray, still: tuple[int, int]) -> FloatArray:
+    """Knee flexion (deg, zero at the still pose) as the difference of the thigh's and the
+    shank's sagittal inclinations about their signed axes (pointing right): heading-free, so
+    no magnetometer enters, and drift-free, so it cannot run away (bounded by ±180°)."""
+    k = _knee_angle(q_thigh, q_shank, j_thigh, j_shank, still)
+    return np.asarray(k - np.nanmean(k[still[0]:still[1]]), dtype=np.float64)
+
+
+def _one_sided_score(k: FloatArray) -> tuple[float, float, float]:
+    """(minor excursion, low, high) of an angle's 2nd–98th percentiles around its zero."""
+    k = k[np.isfinite(k)]
+    lo, hi = np.percentile(k, [2.0, 98.0])
+    return float(min(abs(lo), abs(hi))), float(lo), float(hi)
+
+
+def leg_axes(q: dict[str, FloatArray], side: str, moving: BoolArray, still: tuple[int, int],
+             gyr: dict[str, FloatArray | None]) -> dict[str, SegmentAxis]:
+    """Signed flexion axes (pointing right) of one leg's thigh, shank and foot, where present
+    and usable. ``q``/``gyr`` by segment name; ``moving`` the walking samples; ``still`` an
+    upright still period (the angles' zero). A segment whose axis or sign cannot be set from
+    the body is left out."""
+    segs = {k: f"{side}_{k}" for k in ("thigh", "shank", "foot")}
+    raw: dict[str, SegmentAxis] = {}
+    for part, seg in segs.items():
+        if seg in q:
+            try:
+                a = inclination_axis(q[seg], moving, still)
+            except ValueError:
+                continue
+            if a.usable:
+                raw[part] = a
+    out: dict[str, SegmentAxis] = {}
+    if "thigh" in raw and "shank" in raw:
+        th, sh = raw["thigh"], raw["shank"]
+        scores = []
+        for rel in (1.0, -1.0):
+            k = _knee_angle(q[segs["thigh"]], q[segs["shank"]], th.axis, rel * sh.axis,
+                            still)
+            scores.append((*_one_sided_score(k[moving] - np.nanmean(k[still[0]:still[1]])),
+                           rel))
+        (minor, lo, hi, rel), (other, *_) = sorted(scores)
+        if minor <= MAX_KNEE_MINOR_DEG and other >= MIN_WRONG_MINOR_DEG:
+            common = 1.0 if hi >= -lo else -1.0
+            out["thigh"] = _signed(th, common, "knee excursion")
+            out["shank"] = _signed(sh, common * rel, "knee excursion")
+    if "foot" in raw and "shank" in out:
+        gs, gf = gyr.get(segs["shank"]), gyr.get(segs["foot"])
+        if gs is not None and gf is not None:
+            ok = moving & np.all(np.isfinite(gs), axis=1) & np.all(np.isfinite(gf), axis=1)
+            if np.count_nonzero(ok) >= 50:
+                r = float(np.corrcoef(gs[ok] @ out["shank"].axis,
+                                      gf[ok] @ raw["foot"].axis)[0, 1])
+                out["foot"] = _signed(raw["foot"], 1.0 if r >= 0.0 else -1.0,
+                                      "foot follows shank")
+    return {segs[k]: v for k, v in out.items()}
+
+
+#: Seel's gyro-identified hinge axes replace the inclination ones when both lie within this
+#: angle (deg) of them: then the knee fits a hinge and the gyro axes are the sharper (the
+#: synthetic lab: rotation 0.66° against 0.86°); on the real walk they are 36–52° away.
+MAX_GYRO_AXIS_DEPARTURE_DEG: Final = 20.0
+
+
+def knee_hinge_axes(thigh: SegmentAxis, shank: SegmentAxis, gyro_j1: FloatArray | None,
+                    gyro_j2: FloatArray | None) -> tuple[FloatArray, FloatArray, str]:
+    """The knee's hinge axes in the thigh and shank sensor frames, signed to point right:
+    Seel's gyro-identified pair (:func:`fusion.joint_axis.identify_hinge_axes`, sign-blind)
+    where it agrees with the inclination axes, else the inclination axes. Returns
+    ``(j1, j2, source)`` with source ``"gyro"`` or ``"inclination"``."""
+    if gyro_j1 is not None and gyro_j2 is not None:
+        s1 = 1.0 if float(gyro_j1 @ thigh.axis) >= 0.0 else -1.0
+        s2 = 1.0 if float(gyro_j2 @ shank.axis) >= 0.0 else -1.0
+        c = np.cos(np.radians(MAX_GYRO_AXIS_DEPARTURE_DEG))
+        if s1 * float(gyro_j1 @ thigh.axis) >= c and s2 * float(gyro_j2 @ shank.axis) >= c:
+            return s1 * gyro_j1, s2 * gyro_j2, "gyro"
+    return thigh.axis, shank.axis, "inclination"
