@@ -165,7 +165,8 @@ def test_constraint_flexion_within_2_deg_clean_and_disturbed(seed: int) -> None:
     the flexion axes come from the stage-1 inclination, which the field reaches only through
     the filter's shared gyro-bias integral, < 0.001° here). The plain 9-axis filter keeps
     *flexion* within ≈ 1° here too — its heading error (≈ 5° on the disturbed shank) lands in
-    the knee's internal rotation (see the message), so this test shows robustness, not a flexion rescue."""
+    the knee's internal rotation (see the message), so this test shows robustness, not a
+    flexion rescue."""
     clean, dist = session(seed), session(seed, disturbed=True)
     cals = suit_calibrations(seed, "clean")
     a_clean = analyse_recording(clean.recording, calibrations=cals)
