@@ -399,7 +399,11 @@ def _present(v: Mapping[str, np.ndarray], names: Sequence[str]) -> np.ndarray:
 
 def load_truth(root: Path | None = None) -> Truth:
     """The truth of every joint angle and its clean mask (the rule: module docstring)."""
-    v = load_vicon(root)
+    return truth_from_vicon(load_vicon(root))
+
+
+def truth_from_vicon(v: Mapping[str, np.ndarray]) -> Truth:
+    """:func:`load_truth` of the arrays of a Vicon file (:func:`load_vicon`)."""
     n = v["LASI"].shape[0]
     t = np.arange(n) / RATE_HZ
     standing, walk = _window(t, STANDING_S), _window(t, WALK_S)

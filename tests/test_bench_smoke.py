@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 from pathlib import Path
@@ -18,6 +19,7 @@ from bench import (  # noqa: E402
     accuracy,
     broad,
     knee_disturbance,
+    neura_walk,
     peers,
     synthetic,
     throughput,
@@ -38,6 +40,8 @@ BROAD = SHARED / "data" / "broad"
 needs_broad = pytest.mark.skipif(not BROAD.is_dir(), reason=f"BROAD not found at {BROAD}")
 needs_xsens = pytest.mark.skipif(not (SHARED / "data" / "xsens-opensim").is_dir(),
                                  reason="shared Xsens exports not found")
+needs_neura = pytest.mark.skipif(not neura_walk.available(),
+                                 reason=f"neura-walk not found at {neura_walk.neura_dir()}")
 needs_filter = pytest.mark.skipif(not filter_available(),
                                   reason="fusion.estimate_orientation not available yet")
 
@@ -281,3 +285,24 @@ def test_knee_disturbance_main_with_the_live_view(capsys: pytest.CaptureFixture[
     rot_live_nine, rot_live_hinge = (float(x) for x in live[1].split()[5::3])
     assert rot_live_hinge < rot_live_nine  # the live hinge knee holds the turned field
     assert knee_disturbance.main(["--profiles", "nope"]) == 2
+
+
+@needs_neura
+def test_neura_walk_main(capsys: pytest.CaptureFixture[str]) -> None:
+    assert neura_walk.main(["--conventions"]) == 0
+    out = capsys.readouterr().out
+    assert "joint angles vs Vicon" in out and "*no magnetometer" in out
+    assert "Xsens filter" in out and "X-Y-Z Cardan" in out and "importer:" in out
+    assert neura_walk.main(["--json"]) == 0  # the analysis is cached: no second run
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["walk_s"] == [10.5, 20.5] and set(doc["knees"]) == {"left_knee", "right_knee"}
+    right = doc["joints"]["right_knee"]["flexion"]
+    assert right["truth"] == "Vicon" and right["kept_share"] == 1.0
+    assert right["methods"]["9-axis"]["rmse_deg"] < 6.0  # pins the harness (main: 3.1°)
+
+
+def test_neura_walk_main_without_the_data(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setenv("GAITDASH_SHARED", str(tmp_path))
+    assert neura_walk.main([]) == 2
+    assert "neura-walk not found" in capsys.readouterr().err
