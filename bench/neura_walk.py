@@ -31,20 +31,27 @@ hinge about x, one column). In our convention (:mod:`fusion.conventions`): flexi
 + on the right, − on the left. Note the X-Y-Z order puts axial rotation in the middle: at ±90°
 of it x and z are undefined (the left hip's 75° "flexion" spike at 15.5 s is such a place).
 
-Truth and "clean": every series (truth and estimate) is zeroed on the mean of the standing
-window :data:`STANDING_S`, compared over the walk :data:`WALK_S`. A Vicon sample is clean when
-(1) its middle Cardan angle is within :data:`GIMBAL_LIMIT_DEG`, (2) it does not jump more than
-:data:`WRAP_DEG_PER_SAMPLE` from its neighbour, (3) the markers the recomputation uses are
-present, and (4) where markers can confirm the angle, Vicon and the marker-recomputed angle
-agree within :data:`CLEAN_TOLERANCE_DEG`; a rejected sample takes :data:`CLEAN_MARGIN_S` either
-side with it. Marker recomputation (own code, Plug-in-Gait joint centres and markers): hip
-flexion = the thigh axis HJC→KJC in the pelvis' sagittal plane (pelvis from ASIS/PSIS); knee
-flexion = the shank axis KJC→AJC in the thigh's sagittal plane (thigh from HJC, KJC, KNE);
-dorsiflexion = the foot axis HEE→TOE in the shank's sagittal plane (shank from KJC, AJC, ANK);
-adduction / rotation from the same frames through the Grood–Suntay Z-X-Y sequence. Knee
-flexion is measured over the whole walk (the issue's criterion), with (1)–(3) only. Vicon's knee
-is a hinge: knee adduction and rotation have the markers as their only truth. The foot has two
-markers: ankle inversion cannot be confirmed (Vicon's, unconfirmed, is the truth there).
+The truth, in our convention: flexion by one planar definition for Vicon's model segments and
+for the markers alike (:func:`planar_flexion`: the distal long axis — the foot's HEE→TOE axis at
+the ankle — in the proximal segment's sagittal plane). It *is* Vicon's own angle at knee and
+ankle (to 0.00°) and the Grood–Suntay Z-X-Y flexion at the hip, where Vicon's X-Y-Z mixes the
+left femur's 34° standing axial offset into flexion (11.4° RMSE, the spike included). Hip
+adduction and rotation: Z-X-Y of Vicon's segments. Knee adduction and rotation: Vicon's knee is
+a hinge, so the markers are the only truth. Ankle inversion and rotation: Vicon's own,
+unconfirmed (two foot markers cannot give the foot's roll; Vicon's foot frame sits rolled 44° /
+27° at standing, so a Z-X-Y of it would mix). Marker frames (own code, Plug-in-Gait joint
+centres and markers): pelvis from ASIS/PSIS, thigh from HJC, KJC, KNE, shank from KJC, AJC,
+ANK, foot from HEE→TOE with the shank's lateral axis.
+
+"Clean": every series (truth and estimate) is zeroed on the mean of the standing window
+:data:`STANDING_S` and scored over the walk :data:`WALK_S`, on the samples where (1) the middle
+Cardan angle of the sequence the truth came from is within :data:`GIMBAL_LIMIT_DEG`, (2) the
+truth does not step more than :data:`WRAP_DEG_PER_SAMPLE` between samples, (3) the markers the
+joint's recomputation reads are present, and (4) where the markers can confirm the angle (hip,
+ankle dorsiflexion) Vicon and the markers agree within :data:`CLEAN_TOLERANCE_DEG`; a rejected
+sample takes :data:`CLEAN_MARGIN_S` either side with it. Knee flexion is scored over the whole
+walk, (1)–(3) only: the issue's criterion (Vicon and the markers differ by 5.6° RMSE on the left
+knee, 2.0° on the right: the truth is no better than that there).
 """
 
 from __future__ import annotations

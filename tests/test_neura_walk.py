@@ -183,3 +183,17 @@ def test_the_bench_reads_what_the_server_serves(tmp_path: Path, run: nw.UploadRu
                 served = np.array([[np.nan if x is None else x for x in s["values"][col]]
                                    for col in cols]).T
                 np.testing.assert_allclose(served, arr, atol=2e-3, err_msg=f"{method} {name}")
+
+
+def test_evaluate_takes_an_analysis_too(run: nw.UploadRun, ev: dict[str, Any],
+                                        truth: nw.Truth) -> None:
+    """Straight from the Analysis (no storage round trip) the figures differ only by the
+    page's float32 / 1e-3° rounding."""
+    direct = nw.evaluate(run.analysis, truth)
+    for joint, per in ev.items():
+        for angle, row in per.items():
+            for method, s in row["methods"].items():
+                d = direct[joint][angle]["methods"][method]["rmse_deg"]
+                assert (d is None) == (s["rmse_deg"] is None)
+                if d is not None:
+                    assert d == pytest.approx(s["rmse_deg"], abs=0.01), (joint, angle, method)
