@@ -4,7 +4,8 @@ Pure numpy, deterministic for a seed. A kinematic body model driven by normative
 (:mod:`.gait_curves`, :mod:`.body`) carries seven modules (:mod:`.mounting`); the ideal
 kinematics (:mod:`.sampling`) go through sensor models (:mod:`.sensors`, :mod:`.hardware`,
 :mod:`.reference`) under one of the profiles "ideal", "clean" or "paper_hardware", for the
-protocols of paper section 2.4 (:mod:`.protocols`).
+protocols of paper section 2.4 (:mod:`.protocols`), with the failure modes real recordings
+showed as options (:mod:`.disturbance`, :mod:`.soft_tissue`, :mod:`.fidget`).
 
 >>> from fusion.synthetic import walk
 >>> session = walk(seed=0, profile="clean")
@@ -13,7 +14,8 @@ protocols of paper section 2.4 (:mod:`.protocols`).
 """
 
 from fusion.synthetic.body import BodyDims, BodyModel, GaitBout, Turn, joint_quat
-from fusion.synthetic.disturbance import MagDisturbance
+from fusion.synthetic.disturbance import MagDisturbance, MagRotation
+from fusion.synthetic.fidget import Fidget, FidgetMove
 from fusion.synthetic.gait_curves import joint_curves, pelvis_curves
 from fusion.synthetic.mounting import Mount, mount_for, nominal_mount
 from fusion.synthetic.protocols import (
@@ -25,17 +27,22 @@ from fusion.synthetic.protocols import (
 )
 from fusion.synthetic.results import GaitEvents, SyntheticFigureEight, SyntheticWalk, Truth
 from fusion.synthetic.sensors import PROFILES, ModuleHardware, SensorProfile, draw_hardware
+from fusion.synthetic.soft_tissue import SoftTissue
 
 __all__ = [
     "PROFILES",
     "BodyDims",
     "BodyModel",
+    "Fidget",
+    "FidgetMove",
     "GaitBout",
     "GaitEvents",
     "MagDisturbance",
+    "MagRotation",
     "ModuleHardware",
     "Mount",
     "SensorProfile",
+    "SoftTissue",
     "SyntheticFigureEight",
     "SyntheticWalk",
     "Truth",

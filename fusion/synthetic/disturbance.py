@@ -14,6 +14,12 @@ geomagnetic field ``H`` turns the apparent north by ``atan(d / H)``; at the lab'
 the norm by only ≈ +1.5 µT and the dip by ≈ −2.4° (the hard case for a norm/dip check; give
 ``field_ut`` a vertical part for an easy one). How far a filter follows depends on its
 heading gain: the plain filter moves ≈ 5° towards it during the ten-step walk.
+
+:class:`MagRotation` is the other failure a norm/dip check cannot see: one module's
+magnetometer sees the earth field turned about the vertical by a constant for the whole
+recording (the real neura-walk left shank, whose magnetometer heading is off relative to
+its thigh from the first standing sample on). Norm and dip are unchanged, so only the body
+(a joint's kinematic constraint) can tell the heading is wrong.
 """
 
 from __future__ import annotations
@@ -23,10 +29,10 @@ from typing import Final, Literal
 
 import numpy as np
 
-from fusion.rotations import FloatArray
+from fusion.rotations import FloatArray, quat_about_z, rotate
 from fusion.synthetic.seeding import Stream, rng_for
 
-__all__ = ["DEFAULT_DISTURBANCE_UT", "MagDisturbance"]
+__all__ = ["DEFAULT_DISTURBANCE_UT", "MagDisturbance", "MagRotation"]
 
 #: Default strength (µT): enough to turn the apparent north by ≈ 24° at the lab's field.
 DEFAULT_DISTURBANCE_UT: Final = 12.0
@@ -105,3 +111,45 @@ class MagDisturbance:
                 "field_ut": None if self.field_ut is None else list(self.field_ut),
                 "frame": self.frame, "start_s": self.start_s, "end_s": self.end_s,
                 "ramp_s": self.ramp_s}
+
+
+@dataclass(frozen=True)
+class MagRotation:
+    """One module's magnetometer sees the earth field turned about the vertical, all along.
+
+    The field that module measures is ``Rz(heading)·b_earth`` (ENU) instead of ``b_earth``,
+    from the first sample to the last: its norm and dip are exactly the earth's, so a
+    norm/dip disturbance detector cannot see it, and a 9-axis filter puts the module's
+    heading ``heading_deg`` clockwise of the truth (standing included), so a static
+    sensor-to-segment alignment cannot absorb it once the segment moves. The motion, the
+    other modules and the truth (``truth.mag_ut``: the earth field) are unchanged.
+
+    Physical picture: a heading reference that is wrong by a constant (a module whose
+    magnetometer was calibrated in, or is dominated by, a different field). On the real
+    neura-walk left shank the error is not constant but follows the sensor (a field carried
+    with it, see ``MagDisturbance(frame="sensor")``); this is the idealised, constant case.
+
+    Attributes:
+        module: the module id (default ``"M3"``, the left shank).
+        heading_deg: the heading error (deg, compass sense: + = the 9-axis heading lies
+            clockwise of the truth). Default 110° (the real left shank's, at its standing).
+    """
+
+    module: str = "M3"
+    heading_deg: float = 110.0
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.heading_deg):
+            raise ValueError("heading_deg must be finite")
+
+    def turned_field(self, field_enu: FloatArray) -> FloatArray:
+        """The earth field (ENU) as this module's magnetometer sees it.
+
+        A field turned counter-clockwise (seen from above) by θ makes the apparent north lie
+        θ west of the true one, so the module believes it faces θ further clockwise.
+        """
+        return rotate(quat_about_z(np.deg2rad(self.heading_deg)), field_enu)
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready description (for the recording's metadata)."""
+        return {"module": self.module, "heading_deg": float(self.heading_deg)}

@@ -6,6 +6,19 @@
   standing pause;
 - :func:`figure_eight`: one module turned by hand to calibrate its magnetometer.
 
+The gait protocols take the failure modes the real recordings showed, each off by default
+(the default sessions are bit-identical to those without the options):
+
+- ``mag_disturbance`` (:class:`MagDisturbance`): a local field at one module for a while;
+- ``mag_rotation`` (:class:`MagRotation`): one module's magnetometer sees the earth field
+  turned about the vertical by a constant, all recording long;
+- ``soft_tissue`` (:class:`SoftTissue`): limb modules roll on their segments (soft-tissue
+  artefact), which spoils a hinge's gyro-based axis identification;
+- ``fidget`` (:class:`Fidget`): one module moves during the initial stand, so no common
+  initial still period exists;
+- ``capture_start_s``: the capture starts that long into the protocol (e.g. while walking),
+  so the initial stand is short or absent and only later stands are still.
+
 All motions are analytic functions of time, so the same motion is sampled at any
 ``rate_hz`` (orientations at common times are bit-identical); only noise realisations
 depend on the rate. Seeding: see :mod:`fusion.synthetic.seeding`.
@@ -13,7 +26,8 @@ depend on the rate. Seeding: see :mod:`fusion.synthetic.seeding`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Final, Literal
 
 import numpy as np
@@ -30,13 +44,15 @@ from fusion.synthetic.body import (
     body_frame_quat,
     walking_direction,
 )
-from fusion.synthetic.disturbance import MagDisturbance
+from fusion.synthetic.disturbance import MagDisturbance, MagRotation
+from fusion.synthetic.fidget import Fidget
 from fusion.synthetic.handheld import FigureEightMotion
 from fusion.synthetic.mounting import Mount, mount_for
 from fusion.synthetic.reference import dmp_reference
 from fusion.synthetic.results import GaitEvents, SyntheticFigureEight, SyntheticWalk, Truth
 from fusion.synthetic.sampling import PoseFn, orientation_increments, sample_motion
 from fusion.synthetic.seeding import Stream, rng_for
+from fusion.synthetic.soft_tissue import SoftTissue
 
 if TYPE_CHECKING:
     from fusion.calibration import CalibrationRecord
@@ -99,10 +115,12 @@ class _Channels:
 def _measure(seed: int, prof: SensorProfile, rate_hz: float, t_out: FloatArray,
              poses: PoseFn, segments: tuple[str, ...], hws: dict[str, ModuleHardware],
              field: FloatArray, gyro_output: GyroOutput,
-             disturbance: MagDisturbance | None = None) -> _Channels:
+             disturbance: MagDisturbance | None = None,
+             mag_rotation: MagRotation | None = None) -> _Channels:
     """Sample the motion (on the ADC grid when the profile has one) and run every module's
     sensors over it; the truth is kept at the output times. A (resolved) ``disturbance`` adds
-    its local field to one module's magnetometer only; the truth keeps the earth field."""
+    its local field to one module's magnetometer only, a ``mag_rotation`` turns the earth
+    field that one module sees; the truth keeps the earth field."""
     if gyro_output == "increment" and (prof.dlpf_hz is not None or prof.quantise):
         raise ValueError("orientation increments are offered for unfiltered, unquantised "
                          "profiles only (the MPU-6050 outputs rates)")
@@ -140,6 +158,9 @@ def _measure(seed: int, prof: SensorProfile, rate_hz: float, t_out: FloatArray,
         b_sensor = rotate(quat_conjugate(q), field)
         _, idx, fresh = schedules[seg]
         b_meas = rotate(quat_conjugate(q_meas[seg]), field) if q_meas else b_sensor
+        if mag_rotation is not None and mag_rotation.module == mod:
+            b_meas = rotate(quat_conjugate(q_meas[seg] if q_meas else q),
+                            mag_rotation.turned_field(field))
         if disturbance is not None and disturbance.module == mod:
             local = disturbance.local_field_ut(schedules[seg][0])  # at the conversion times
             if disturbance.frame == "earth":
@@ -206,18 +227,77 @@ def _truth(t_out: FloatArray, ch: _Channels, hws: dict[str, ModuleHardware],
     )
 
 
+@dataclass(frozen=True)
+class _FailureModes:
+    """The protocols' failure-mode options, passed through as one (all off by default)."""
+
+    mag_disturbance: MagDisturbance | None = None
+    mag_rotation: MagRotation | None = None
+    soft_tissue: SoftTissue | None = None
+    fidget: Fidget | None = None
+
+
+def _check_module(name: str, module: str) -> None:
+    if module not in MODULE_SEGMENTS:
+        raise ValueError(f"{name}.module must be one of {sorted(MODULE_SEGMENTS)}")
+
+
+def _sensor_motions(seed: int, model: BodyModel, soft: SoftTissue | None,
+                    fidget: Fidget | None) -> dict[str, Callable[[FloatArray], FloatArray]]:
+    """Per segment whose module moves on it: times → its rotation on the segment (segment
+    axes, quaternions); the soft-tissue artefact first, then the fidget."""
+    parts: dict[str, list[Callable[[FloatArray], FloatArray]]] = {}
+    if soft is not None:
+        for mod in soft.modules:
+            def soft_rot(t: FloatArray, mod: str = mod) -> FloatArray:
+                return soft.rotation(seed, mod, model, t)
+            parts.setdefault(MODULE_SEGMENTS[mod], []).append(soft_rot)
+    if fidget is not None:
+        parts.setdefault(MODULE_SEGMENTS[fidget.module], []).append(fidget.rotation)
+
+    def combined(fns: list[Callable[[FloatArray], FloatArray]]
+                 ) -> Callable[[FloatArray], FloatArray]:
+        def rot(t: FloatArray) -> FloatArray:
+            q = fns[0](t)
+            for fn in fns[1:]:
+                q = quat_multiply(q, fn(t))
+            return q
+        return rot
+
+    return {seg: combined(fns) for seg, fns in parts.items()}
+
+
+def _after_capture_start(x: FloatArray) -> FloatArray:
+    """The event times a capture holds (it starts at t = 0)."""
+    return np.asarray(x[x >= 0.0], dtype=np.float64)
+
+
+def _clip_phases(phases: tuple[tuple[str, float, float], ...]
+                 ) -> tuple[tuple[str, float, float], ...]:
+    """Phases as the capture sees them: those ended before it started dropped, the first
+    one clipped to t = 0 (the identity when the capture starts with the protocol)."""
+    return tuple((label, max(0.0, a), b) for label, a, b in phases if b > 0.0)
+
+
 def _gait_session(protocol: str, seed: int, profile: str | SensorProfile, rate_hz: float,
                   model: BodyModel, duration_s: float, phases: tuple[tuple[str, float, float], ...],
                   field: FloatArray, gyro_output: GyroOutput,
                   metadata: dict[str, object],
-                  mag_disturbance: MagDisturbance | None = None) -> SyntheticWalk:
+                  modes: _FailureModes = _FailureModes()) -> SyntheticWalk:
     prof = get_profile(profile)
     disturbance = None
-    if mag_disturbance is not None:
-        if mag_disturbance.module not in MODULE_SEGMENTS:
-            raise ValueError(f"mag_disturbance.module must be one of {sorted(MODULE_SEGMENTS)}")
-        disturbance = mag_disturbance.resolved(seed, model.bouts[0].t_start_s,
-                                               model.bouts[-1].t_end_s)
+    if modes.mag_disturbance is not None:
+        _check_module("mag_disturbance", modes.mag_disturbance.module)
+        disturbance = modes.mag_disturbance.resolved(seed, model.bouts[0].t_start_s,
+                                                     model.bouts[-1].t_end_s)
+    if modes.mag_rotation is not None:
+        _check_module("mag_rotation", modes.mag_rotation.module)
+    fidget = None
+    if modes.fidget is not None:
+        if model.bouts[0].t_start_s <= 0.0:
+            raise ValueError("a fidget needs an initial stand (the capture starts walking)")
+        fidget = modes.fidget.resolved(seed, model.bouts[0].t_start_s)
+    motions = _sensor_motions(seed, model, modes.soft_tissue, fidget)
     hws = {s: draw_hardware(seed, SEGMENT_MODULES[s]) for s in SEGMENTS}
     mounts = {s: mount_for(s, model.dims, hws[s].mount_misalignment) for s in SEGMENTS}
 
@@ -226,18 +306,25 @@ def _gait_session(protocol: str, seed: int, profile: str | SensorProfile, rate_h
         out = {}
         for seg in SEGMENTS:
             q_seg, mnt = st.segment_quat[seg], mounts[seg]
+            if seg in motions:  # the module turns on its segment about the segment's origin
+                q_on = motions[seg](t)
+                out[seg] = (quat_multiply(quat_multiply(q_seg, q_on), mnt.quat),
+                            st.segment_origin_m[seg] + rotate(q_seg, rotate(q_on, mnt.site_m)))
+                continue
             out[seg] = (quat_multiply(q_seg, mnt.quat),
                         st.segment_origin_m[seg] + rotate(q_seg, mnt.site_m))
         return out
 
     t_out = _time_grid(duration_s, rate_hz)
     ch = _measure(seed, prof, rate_hz, t_out, poses, SEGMENTS, hws, field, gyro_output,
-                  disturbance)
+                  disturbance, modes.mag_rotation)
     state = model.evaluate(t_out)
     heading_deg = float(np.rad2deg(model.heading_rad))
     truth = _truth(t_out, ch, hws, prof, field, segment_quat=state.segment_quat,
                    mounts=mounts, joints=state.joint_angles_deg, heading_deg=heading_deg,
                    walking=True)
+    if motions:
+        truth = replace(truth, sensor_motion_quat={seg: fn(t_out) for seg, fn in motions.items()})
     hs: dict[str, list[FloatArray]] = {"left": [], "right": []}
     to: dict[str, list[FloatArray]] = {"left": [], "right": []}
     for bout in model.bouts:
@@ -246,18 +333,34 @@ def _gait_session(protocol: str, seed: int, profile: str | SensorProfile, rate_h
             hs[side].append(ev["heel_strike"][side])
             to[side].append(ev["toe_off"][side])
     events = GaitEvents(
-        still_end_s=model.bouts[0].t_start_s, walk_end_s=model.bouts[-1].t_end_s,
-        heel_strikes_s={k: np.concatenate(v) for k, v in hs.items()},
-        toe_offs_s={k: np.concatenate(v) for k, v in to.items()},
-        alignment_s=np.array([b.t_end_s for b in model.bouts]), phases=phases)
+        still_end_s=max(0.0, model.bouts[0].t_start_s), walk_end_s=model.bouts[-1].t_end_s,
+        heel_strikes_s={k: _after_capture_start(np.concatenate(v)) for k, v in hs.items()},
+        toe_offs_s={k: _after_capture_start(np.concatenate(v)) for k, v in to.items()},
+        alignment_s=_after_capture_start(np.array([b.t_end_s for b in model.bouts])),
+        phases=_clip_phases(phases))
     meta = {"seed": int(seed), "profile": prof.name, "protocol": protocol,
             "rate_hz": float(rate_hz), "gyro_output": gyro_output, **metadata}
     if disturbance is not None:
         meta["mag_disturbance"] = disturbance.to_dict()
+    if modes.mag_rotation is not None:
+        meta["mag_rotation"] = modes.mag_rotation.to_dict()
+    if modes.soft_tissue is not None:
+        meta["soft_tissue"] = modes.soft_tissue.to_dict()
+    if fidget is not None:
+        meta["fidget"] = fidget.to_dict()
     rec = Recording(modules=ch.signals, config=_config(prof, rate_hz),
                     source=f"synthetic:{protocol}:{prof.name}", metadata=meta)
     return SyntheticWalk(recording=rec, truth=truth, events=events, raw_counts=ch.counts,
-                         mag_disturbance=disturbance)
+                         mag_disturbance=disturbance, mag_rotation=modes.mag_rotation,
+                         soft_tissue=modes.soft_tissue, fidget=fidget)
+
+
+def _capture_start(capture_start_s: float) -> float:
+    if not (np.isfinite(capture_start_s) and capture_start_s >= 0.0):
+        raise ValueError("capture_start_s must be finite and ≥ 0")
+    return float(capture_start_s)
+
+
 
 
 def walk(seed: int = 0, profile: str | SensorProfile = "clean", *, rate_hz: float = 200.0,
@@ -266,19 +369,33 @@ def walk(seed: int = 0, profile: str | SensorProfile = "clean", *, rate_hz: floa
          cadence_spm: float | None = None, first_side: str = "right",
          field_ut: float = DEFAULT_FIELD_UT, dip_deg: float = DEFAULT_DIP_DEG,
          gyro_output: GyroOutput = "rate",
-         mag_disturbance: MagDisturbance | None = None) -> SyntheticWalk:
+         mag_disturbance: MagDisturbance | None = None,
+         mag_rotation: MagRotation | None = None,
+         soft_tissue: SoftTissue | None = None,
+         fidget: Fidget | None = None,
+         capture_start_s: float = 0.0) -> SyntheticWalk:
     """Paper 2.4: still upright start, ``n_steps`` steps from ``first_side``, alignment, still.
 
     ``heading_deg`` (compass, clockwise from magnetic north) and ``cadence_spm`` (steps/min,
     105–110) are seeded unless given. ``gyro_output="increment"`` gives exact orientation
-    increments instead of rates (ideal / clean only). ``mag_disturbance`` adds a local field
-    to one module's magnetometer (default interval: the walking phase); the session's
-    ``mag_disturbance`` holds it resolved (seeded field, interval).
+    increments instead of rates (ideal / clean only).
+
+    Failure modes, all off by default (see the module doc): ``mag_disturbance`` adds a
+    local field to one module's magnetometer (default interval: the walking phase; the
+    session's ``mag_disturbance`` holds it resolved); ``mag_rotation`` turns the earth field
+    one module's magnetometer sees about the vertical by a constant, all recording long
+    (:class:`MagRotation`); ``soft_tissue`` rolls limb modules on their segments
+    (:class:`SoftTissue`); ``fidget`` moves one module during the initial stand
+    (:class:`Fidget`; the session holds it resolved); ``capture_start_s`` (s, default 0)
+    starts the capture that long into the protocol — times, events and phases count from
+    the capture's start and what came before is not recorded (``still_s + 1.0``: it starts
+    while walking, so the initial stand is absent and only later ones are still).
     """
     subj = _subject(seed, heading_deg, cadence_spm)
     cycle = 120.0 / subj.cadence_spm
-    bout = GaitBout(t_start_s=still_s, cycle_s=cycle, n_steps=n_steps, speed_m_s=speed_m_s,
-                    first_side=first_side)
+    start = _capture_start(capture_start_s)
+    bout = GaitBout(t_start_s=still_s - start, cycle_s=cycle, n_steps=n_steps,
+                    speed_m_s=speed_m_s, first_side=first_side)
     model = BodyModel(BodyDims.from_height(height_m), np.deg2rad(subj.heading_deg), (bout,))
     end = bout.t_end_s + (still_s if end_still_s is None else end_still_s)
     phases = (("still", 0.0, bout.t_start_s), ("walk", bout.t_start_s, bout.t_end_s),
@@ -287,9 +404,11 @@ def walk(seed: int = 0, profile: str | SensorProfile = "clean", *, rate_hz: floa
                                "height_m": height_m, "heading_deg": subj.heading_deg,
                                "cadence_spm": subj.cadence_spm, "first_side": first_side,
                                "field_ut": field_ut, "dip_deg": dip_deg}
+    if start > 0.0:
+        meta["capture_start_s"] = start
     return _gait_session("walk", seed, profile, rate_hz, model, end, phases,
                          earth_field_enu(field_ut, dip_deg), gyro_output, meta,
-                         mag_disturbance)
+                         _FailureModes(mag_disturbance, mag_rotation, soft_tissue, fidget))
 
 
 def walk_with_turn_and_pause(seed: int = 0, profile: str | SensorProfile = "clean", *,
@@ -301,17 +420,24 @@ def walk_with_turn_and_pause(seed: int = 0, profile: str | SensorProfile = "clea
                              field_ut: float = DEFAULT_FIELD_UT,
                              dip_deg: float = DEFAULT_DIP_DEG,
                              gyro_output: GyroOutput = "rate",
-                             mag_disturbance: MagDisturbance | None = None) -> SyntheticWalk:
+                             mag_disturbance: MagDisturbance | None = None,
+                             mag_rotation: MagRotation | None = None,
+                             soft_tissue: SoftTissue | None = None,
+                             fidget: Fidget | None = None,
+                             capture_start_s: float = 0.0) -> SyntheticWalk:
     """Still, walk ``steps_per_bout`` steps, turn on the spot by ``turn_deg`` (compass, + =
     to the right) over ``turn_s``, stand still ``pause_s``, walk on, still end.
 
     The turn rotates the standing body about the vertical through the pelvis (no stepping),
     so it exercises heading tracking while the accelerometer stays nearly still.
-    ``mag_disturbance``: as in :func:`walk` (default interval: first to last motion).
+    ``mag_disturbance``'s default interval is first to last motion. With
+    ``capture_start_s > still_s`` the capture starts while walking and the pause is the
+    first upright still window. The other options are as in :func:`walk`.
     """
     subj = _subject(seed, heading_deg, cadence_spm)
     cycle = 120.0 / subj.cadence_spm
-    b1 = GaitBout(t_start_s=still_s, cycle_s=cycle, n_steps=steps_per_bout,
+    start = _capture_start(capture_start_s)
+    b1 = GaitBout(t_start_s=still_s - start, cycle_s=cycle, n_steps=steps_per_bout,
                   speed_m_s=speed_m_s)
     turn = Turn(t_start_s=b1.t_end_s, duration_s=turn_s, angle_deg=turn_deg)
     b2 = GaitBout(t_start_s=turn.t_end_s + pause_s, cycle_s=cycle, n_steps=steps_per_bout,
@@ -327,9 +453,11 @@ def walk_with_turn_and_pause(seed: int = 0, profile: str | SensorProfile = "clea
                                "height_m": height_m, "heading_deg": subj.heading_deg,
                                "cadence_spm": subj.cadence_spm, "field_ut": field_ut,
                                "dip_deg": dip_deg}
+    if start > 0.0:
+        meta["capture_start_s"] = start
     return _gait_session("turn_and_pause", seed, profile, rate_hz, model, end, phases,
                          earth_field_enu(field_ut, dip_deg), gyro_output, meta,
-                         mag_disturbance)
+                         _FailureModes(mag_disturbance, mag_rotation, soft_tissue, fidget))
 
 
 def figure_eight(seed: int = 0, module: str = "M1", profile: str | SensorProfile = "clean", *,

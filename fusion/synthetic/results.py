@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import pairwise
 
 import numpy as np
@@ -10,7 +10,9 @@ from numpy.typing import NDArray
 
 from fusion.recording import Recording
 from fusion.rotations import FloatArray
-from fusion.synthetic.disturbance import MagDisturbance
+from fusion.synthetic.disturbance import MagDisturbance, MagRotation
+from fusion.synthetic.fidget import Fidget
+from fusion.synthetic.soft_tissue import SoftTissue
 
 __all__ = ["GaitEvents", "SyntheticFigureEight", "SyntheticWalk", "Truth"]
 
@@ -22,7 +24,10 @@ class Truth:
     ``soft_iron`` / ``hard_iron_ut`` define the magnetometer as
     ``m = soft_iron @ (R_sᵀ·earth_field_ut) + hard_iron_ut + noise`` (µT, sensor axes);
     they are identity / zero, like ``gyro_bias_rad_s``, in the ``ideal`` profile.
-    ``mount_quat`` is sensor → segment, so ``sensor_quat = segment_quat ⊗ mount_quat``.
+    ``mount_quat`` is sensor → segment, so ``sensor_quat = segment_quat ⊗ mount_quat``;
+    where a module moves on its segment (the ``soft_tissue`` and ``fidget`` options)
+    ``sensor_quat = segment_quat ⊗ sensor_motion_quat ⊗ mount_quat``, with
+    ``sensor_motion_quat`` (segment axes) held for those modules only.
     ``joint_angles_deg`` holds (flexion, adduction, internal rotation) per joint name
     (ankle: dorsiflexion, inversion, internal rotation), clinical signs.
     The reference (DMP-like) frame is the ENU frame turned about the vertical by
@@ -49,6 +54,7 @@ class Truth:
     walking_direction: FloatArray | None
     body_quat: FloatArray | None
     heading_deg: float
+    sensor_motion_quat: dict[str, FloatArray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -97,7 +103,9 @@ class SyntheticWalk:
     −4096 = overflow). All three are held at the output rate.
     ``mag_disturbance``: the local field added to one module's magnetometer (resolved:
     seeded field and interval filled in), None for an undisturbed session; the truth never
-    contains it (``truth.mag_ut`` is the earth field alone).
+    contains it (``truth.mag_ut`` is the earth field alone). ``mag_rotation``,
+    ``soft_tissue`` and ``fidget``: the other failure modes asked for (see the protocols),
+    ``fidget`` resolved (its seeded movements filled in); None when off.
     """
 
     recording: Recording
@@ -105,6 +113,9 @@ class SyntheticWalk:
     events: GaitEvents
     raw_counts: dict[str, dict[str, NDArray[np.int16]]]
     mag_disturbance: MagDisturbance | None = None
+    mag_rotation: MagRotation | None = None
+    soft_tissue: SoftTissue | None = None
+    fidget: Fidget | None = None
 
     @property
     def time_s(self) -> FloatArray:

@@ -21,6 +21,8 @@ class Stream(IntEnum):
     NOISE = 2      # per-module measurement noise
     REFERENCE = 3  # per-module DMP-like tilt noise
     DISTURBANCE = 4  # per-module magnetic disturbance (only drawn when one is asked for)
+    SOFT_TISSUE = 5  # per-module soft-tissue artefact phases and axis (only when asked for)
+    FIDGET = 6       # per-module fidget movements in the stand (only when asked for)
 
 
 def module_index(module: str) -> int:
