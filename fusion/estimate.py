@@ -14,8 +14,15 @@ import numpy as np
 from fusion.desaturation import desaturate_gyro
 from fusion.filter import DoubleStageFilter, FilterDiagnostics, FusionParams
 from fusion.recording import ModuleSignals
-from fusion.rest import initial_still_period
-from fusion.rotations import FloatArray, quat_from_acc_mag
+from fusion.rest import detect_still, initial_still_period
+from fusion.rotations import (
+    FloatArray,
+    quat_conjugate,
+    quat_from_acc_mag,
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+)
 from fusion.settings import FilterSettings
 
 __all__ = ["ModuleEstimate", "estimate_module", "estimate_orientation", "still_field"]
@@ -90,6 +97,70 @@ def _settled(still: tuple[int, int] | None, time_s: FloatArray) -> tuple[int, in
     return (s0, cut) if time_s[max(cut - 1, s0)] - time_s[s0] >= 1.0 else still
 
 
+def _longest_rest(gyr: FloatArray, acc: FloatArray, time_s: FloatArray, g_ok: np.ndarray,
+                  a_ok: np.ndarray) -> tuple[int, int] | None:
+    """Without an initial stand (a module that fidgeted in it, a capture started mid-walk) the
+    gyro offset (Eq. 1) still needs a rest: the longest one anywhere, settled."""
+    if gyr.shape[0] < 2:
+        return None
+    rests = detect_still(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok)
+    if not rests:
+        return None
+    return _settled(max(rests, key=lambda r: r[1] - r[0]), time_s)
+
+
+def _start_from_first_rest(gyr: FloatArray, acc: FloatArray, mag: FloatArray | None,
+                           time_s: FloatArray, dt: FloatArray, g_ok: np.ndarray,
+                           a_ok: np.ndarray, m_ok: np.ndarray | None, params: FusionParams,
+                           offset: FloatArray) -> FloatArray | None:
+    """No initial stand: the first rest's orientation carried back to sample 0 (batch only),
+    or None (the filter then starts from its first sample, as a stream must)."""
+    if gyr.shape[0] < 2:
+        return None
+    rests = detect_still(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok)
+    if not rests:
+        return None
+    r0, r1 = rests[0]
+    a_mean = _mean_vector(acc[r0:r1], a_ok[r0:r1])
+    if a_mean is None:
+        return None
+    m_mean = None
+    if mag is not None and m_ok is not None:
+        cal = mag if params.calibration is None else params.calibration.apply_mag(mag)
+        m_mean = _mean_vector(np.asarray(cal[r0:r1]), m_ok[r0:r1])
+        if m_mean is None:
+            return None
+    return _back_from_rest(gyr, g_ok, dt, (r0, r1), quat_from_acc_mag(a_mean, m_mean), offset)
+
+
+def _ordered_product(q: FloatArray) -> FloatArray:
+    """``q[0] ⊗ q[1] ⊗ … ⊗ q[n−1]`` by pairwise reduction (order kept, log₂ n numpy steps)."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[0] == 0:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    while q.shape[0] > 1:
+        if q.shape[0] % 2:
+            q = np.concatenate([q, [[1.0, 0.0, 0.0, 0.0]]])
+        q = quat_normalize(quat_multiply(q[0::2], q[1::2]))
+    return np.asarray(q[0], dtype=np.float64)
+
+
+def _back_from_rest(gyr: FloatArray, g_ok: np.ndarray, dt: FloatArray, rest: tuple[int, int],
+                    q_rest: FloatArray, offset: FloatArray) -> FloatArray:
+    """The orientation at sample 0 of a recording that began in motion: the rest's
+    orientation (gravity + field) carried back to the start by the bias-free gyro.
+
+    Why: started from one sample taken mid-stride, the filter needs 5–10 s to pull a 30°
+    inclination error back (the synthetic walk started 4 s in: knee flexion 29° off for the
+    first seconds); the gyro carried back over seconds errs by the bias residue × time."""
+    k = rest[0]
+    w = np.where(g_ok[1:k + 1, None], gyr[1:k + 1] - offset, 0.0)
+    w = np.nan_to_num(w)
+    inc = quat_from_rotvec(w * dt[1:k + 1, None])
+    return np.asarray(quat_normalize(quat_multiply(q_rest, quat_conjugate(_ordered_product(
+        inc)))), dtype=np.float64)
+
+
 def _desaturated(gyr: FloatArray, g_ok: np.ndarray, time_s: FloatArray,
                  params: FusionParams) -> FloatArray:
     """Extension 5 on the raw rates (the ADC clips before any bias removal), when it is on,
@@ -123,8 +194,9 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
     offset: Any = params.gyro_offset_rad_s
     if isinstance(offset, str) and offset == "auto":
         cal_off = None if params.calibration is None else params.calibration.gyro_offset_rad_s
-        if still is not None:
-            s0, s1 = still
+        rest = still if still is not None else _longest_rest(gyr, acc, time_s, g_ok, a_ok)
+        if rest is not None and (still is not None or cal_off is None):
+            s0, s1 = rest
             offset = _mean_vector(gyr[s0:s1], g_ok[s0:s1])
         else:
             offset = cal_off
@@ -138,6 +210,7 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
         m_ok = (np.all(np.isfinite(mag_arr), 1) if mag_valid is None
                 else np.asarray(mag_valid, bool))
     q_init = params.initial_orientation
+    settled_start = False
     mag_ref = None
     if still is not None:
         s0, s1 = still
@@ -150,13 +223,17 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
                 mag_ref = still_field(np.asarray(cal[s0:s1]), m_ok[s0:s1], a_mean)
         if q_init is None and a_mean is not None and (mag_arr is None or m_mean is not None):
             q_init = quat_from_acc_mag(a_mean, m_mean)
+    elif q_init is None and isinstance(params.gyro_offset_rad_s, str):
+        q_init = _start_from_first_rest(gyr, acc, mag_arr, time_s, dt, g_ok, a_ok, m_ok,
+                                        params, offset_arr)
+        settled_start = q_init is not None
     cal_rec = params.calibration
     if cal_rec is not None and cal_rec.field_norm is not None and cal_rec.dip_deg is not None:
         mag_ref = None  # the calibration record's reference wins (the filter takes it)
 
     filt = DoubleStageFilter(params.settings, params.calibration, gyro_offset_rad_s=offset_arr,
                              initial_orientation=q_init, use_magnetometer=mag_arr is not None,
-                             mag_reference=mag_ref)
+                             mag_reference=mag_ref, settled_start=settled_start)
     q = filt.update(gyr, acc, mag_arr, dt, gyr_valid=g_ok, acc_valid=a_ok, mag_valid=m_ok)
     return ModuleEstimate(q.reshape(n, 4), filt.diagnostics, still, offset_arr)
 

@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fusion.conventions import GRAVITY_M_S2
+
 from fusion import kernel
 from fusion.rotations import FloatArray
 from fusion.settings import FilterSettings
@@ -157,6 +159,10 @@ class DoubleStageFilter:
         mag_reference: (field norm in the calibrated magnetometer's units, dip in degrees)
             for the disturbance rejection (``mag_norm_tolerance`` > 0); default the
             calibration record's when it has both, else learnt from the first sample.
+        settled_start: ``initial_orientation`` came from a rest elsewhere (a recording that
+            began mid-stride): extension 2's inertial low pass then starts at gravity instead
+            of at the first sample, whose walking acceleration it would otherwise hold for
+            seconds (a synthetic shank tilted 35° within 2 s).
     """
 
     def __init__(self, settings: FilterSettings | None = None,
@@ -164,7 +170,8 @@ class DoubleStageFilter:
                  gyro_offset_rad_s: Any = None,
                  initial_orientation: Any = None,
                  use_magnetometer: bool = True,
-                 mag_reference: tuple[float, float] | None = None) -> None:
+                 mag_reference: tuple[float, float] | None = None,
+                 settled_start: bool = False) -> None:
         self.settings = settings or FilterSettings()
         self.calibration = calibration
         offset = gyro_offset_rad_s
@@ -176,6 +183,9 @@ class DoubleStageFilter:
         self._coeffs = self.settings.coefficients(use_magnetometer)
         self._state = kernel.new_state(
             None if initial_orientation is None else np.asarray(initial_orientation))
+        if settled_start and initial_orientation is not None:
+            self._state[kernel.S_ACC_IN:kernel.S_ACC_IN + 3] = (0.0, 0.0, GRAVITY_M_S2)
+            self._state[kernel.S_ACC_IN_INIT] = 1.0
         if mag_reference is None and calibration is not None \
                 and calibration.field_norm is not None and calibration.dip_deg is not None:
             mag_reference = (calibration.field_norm, calibration.dip_deg)
