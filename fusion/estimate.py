@@ -11,8 +11,17 @@ from typing import Any
 
 import numpy as np
 
+from fusion import kernel
 from fusion.desaturation import desaturate_gyro
 from fusion.filter import DoubleStageFilter, FilterDiagnostics, FusionParams
+from fusion.gaps import (
+    REINIT_WINDOW_S,
+    Gap,
+    field_azimuth,
+    find_gaps,
+    reinit_orientation,
+    segments,
+)
 from fusion.recording import ModuleSignals
 from fusion.rest import initial_still_period
 from fusion.rotations import FloatArray, quat_from_acc_mag
@@ -29,6 +38,8 @@ class ModuleEstimate:
     diagnostics: FilterDiagnostics
     still: tuple[int, int] | None
     gyro_offset_rad_s: FloatArray
+    #: the module's gaps in time (:mod:`fusion.gaps`), bridged or re-initialised after
+    gaps: tuple[Gap, ...] = ()
 
 
 def _as_params(params: FusionParams | FilterSettings | None) -> FusionParams:
@@ -157,8 +168,40 @@ def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatA
     filt = DoubleStageFilter(params.settings, params.calibration, gyro_offset_rad_s=offset_arr,
                              initial_orientation=q_init, use_magnetometer=mag_arr is not None,
                              mag_reference=mag_ref)
-    q = filt.update(gyr, acc, mag_arr, dt, gyr_valid=g_ok, acc_valid=a_ok, mag_valid=m_ok)
-    return ModuleEstimate(q.reshape(n, 4), filt.diagnostics, still, offset_arr)
+    gaps = tuple(find_gaps(time_s, gyr, bridge_max_s=params.settings.gap_bridge_max_s))
+    if not any(g.reinitialised for g in gaps):
+        q = filt.update(gyr, acc, mag_arr, dt, gyr_valid=g_ok, acc_valid=a_ok, mag_valid=m_ok)
+        return ModuleEstimate(q.reshape(n, 4), filt.diagnostics, still, offset_arr, gaps)
+    # after each long gap the filter starts afresh, from the next seconds' mean force and
+    # field (the kernel alone would start from one sample: see fusion.gaps)
+    cal_mag = None if mag_arr is None or params.calibration is None \
+        else np.asarray(params.calibration.apply_mag(mag_arr))
+    q = np.empty((n, 4))
+    flags = np.empty(n, np.uint8)
+    prev = 0
+    for a, b in segments(n, gaps):
+        d = dt[a:b]
+        if a > 0:
+            field = mag_arr if cal_mag is None else cal_mag
+            azimuth = None
+            if field is not None and m_ok is not None:
+                w0 = max(prev, int(np.searchsorted(time_s, time_s[a - 1] - REINIT_WINDOW_S)))
+                azimuth = field_azimuth(q[w0:a], field[w0:a], m_ok[w0:a], time_s[w0:a])
+            q_re = reinit_orientation(
+                filt, gyr, acc, field, time_s, dt, a, b, gyr_valid=g_ok, acc_valid=a_ok,
+                mag_valid=m_ok, held=filt.state.orientation, azimuth_before=azimuth)
+            if q_re is not None:
+                filt.reinitialise(q_re)
+                d = d.copy()
+                d[0] = 0.0
+        q[a:b] = filt.update(gyr[a:b], acc[a:b], None if mag_arr is None else mag_arr[a:b],
+                             d, gyr_valid=g_ok[a:b], acc_valid=a_ok[a:b],
+                             mag_valid=None if m_ok is None else m_ok[a:b])
+        flags[a:b] = filt.diagnostics.flags
+        if a > 0:
+            flags[a] |= kernel.F_GAP
+        prev = a
+    return ModuleEstimate(q, FilterDiagnostics(flags), still, offset_arr, gaps)
 
 
 def estimate_orientation(gyr: Any, acc: Any, mag: Any, rate_hz: float | None,

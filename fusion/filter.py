@@ -74,19 +74,19 @@ class FilterState:
         return n, float(-np.degrees(self.vector[kernel.S_MAG_REF_ELEV]))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"version": 3, "vector": [float(v) for v in self.vector]}
+        return {"version": 4, "vector": [float(v) for v in self.vector]}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FilterState:
-        """Version 3; version 2 (before extension 4) or 1 (before the extensions): the
-        entries they lack start fresh."""
+        """Version 4; version 3 (before the gap handling), 2 (before extension 4) or 1
+        (before the extensions): the entries they lack start fresh."""
         vec = np.asarray(d["vector"], dtype=np.float64)
-        older = {1: kernel.S_LAST_DT + 1, 2: kernel.S_STANCE_T}
+        older = {1: kernel.S_LAST_DT + 1, 2: kernel.S_STANCE_T, 3: kernel.S_GYR_AGE}
         version = d.get("version")
         if version in older and vec.shape == (older[version],):
             vec = np.concatenate([vec, np.zeros(kernel.STATE_SIZE - vec.size)])
-        elif version != 3 or vec.shape != (kernel.STATE_SIZE,):
-            raise ValueError("not a version-1, -2 or -3 filter state")
+        elif version != 4 or vec.shape != (kernel.STATE_SIZE,):
+            raise ValueError("not a version-1 … -4 filter state")
         return cls(vec)
 
 
@@ -127,7 +127,9 @@ class FilterDiagnostics:
 
     @property
     def gaps(self) -> int:
-        return int(np.count_nonzero(self.flags & kernel.F_GAP))
+        """Re-initialisations after a long gap (the samples that started afresh)."""
+        return int(np.count_nonzero((self.flags & kernel.F_GAP != 0)
+                                    & (self.flags & kernel.F_NOT_INIT == 0)))
 
 
 def _rows(a: Any, n: int, name: str) -> FloatArray:
@@ -197,6 +199,13 @@ class DoubleStageFilter:
         if state.vector.shape != (kernel.STATE_SIZE,):
             raise ValueError("state vector has the wrong size")
         self._state = state.vector.copy()
+
+    def reinitialise(self, orientation: Any = None) -> None:
+        """Start afresh after a long gap (:func:`fusion.kernel.reset_after_gap`): at
+        ``orientation`` from the next sample on (give it Δt = 0), or, without, from the
+        next usable accelerometer (+ magnetometer) sample as the kernel itself does."""
+        kernel.reset_after_gap(self._state, None if orientation is None
+                               else np.asarray(orientation, dtype=np.float64))
 
     @property
     def diagnostics(self) -> FilterDiagnostics:

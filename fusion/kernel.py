@@ -56,13 +56,16 @@ S_MAG_CAND_T = 38    # 1: time the candidate has been stable while moving (s)
 S_STANCE_T = 39      # 1: time the stance conditions have held without a break (s)
 S_SAT_PENDING = 40   # 1: 1 when the gyro saturated since the last post-saturation stance
 S_SAT_STANCE = 41    # 1: 1 during a post-saturation stance (inclination re-learnt fast)
-STATE_SIZE = 42
+# --- gaps in time (zero after any sample with gyro data, so a gap-free run never sets them)
+S_GYR_AGE = 42       # 1: time since the last sample with gyro data (s), over missing rows
+S_REINIT = 43        # 1: 1 from a long gap until the orientation is re-initialised
+STATE_SIZE = 44
 
 # Diagnostic flags per sample (uint8 bit mask)
 F_ACC_USED = 1       # accelerometer correction applied
 F_MAG_USED = 2       # fresh magnetometer correction applied
 F_GYR_BRIDGED = 4    # gyro sample missing: rotation bridged from neighbours
-F_GAP = 8            # interval longer than gap_bridge_max_s
+F_GAP = 8            # more than gap_bridge_max_s without gyro data: (waiting to be) re-initialised
 F_NOT_INIT = 16      # no orientation yet (waiting for a valid accelerometer sample)
 F_GYR_INVALID = 32   # gyro flagged invalid (e.g. saturated) but used as measured
 F_MAG_DISTURBED = 64  # fresh magnetometer sample judged disturbed (norm/dip off the reference)
@@ -269,6 +272,8 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
     stance_t = state[S_STANCE_T]
     sat_pending = state[S_SAT_PENDING] > 0.5
     sat_stance = state[S_SAT_STANCE] > 0.5
+    gyr_age = state[S_GYR_AGE]
+    reinit = state[S_REINIT] > 0.5
     qtmp = np.empty(4)
 
     for i in range(dt.shape[0]):
@@ -276,32 +281,77 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
         h = dt[i]
         a_ok = acc_ok[i]
         m_ok = use_mag and mag_ok[i]
+        gx, gy, gz = gyr[i, 0], gyr[i, 1], gyr[i, 2]
+        g_finite = math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz)
+        g_present = gyr_ok[i] or g_finite  # a clipped sample is data; a missing one is not
 
-        # --- Start-up: orientation of the first usable accelerometer (+ magnetometer) sample
+        # --- Gaps in time: more than gap_max without gyro data (timestamps that jump, or
+        # rows of missing samples) leaves the orientation unknown, whatever the gyro said at
+        # either end: the filter re-initialises from the next accelerometer (+ magnetometer)
+        # sample, its orientation-bound memory reset (reset_after_gap); shorter gaps are
+        # bridged below. Inside a long run of missing rows nothing is output (NaN).
+        if initialised:
+            gyr_age += h
+            if gyr_age - (last_dt if last_dt > 0.0 else h) > gap_max:
+                flags |= F_GAP
+                if not g_present:
+                    q_out[i, 0] = math.nan
+                    q_out[i, 1] = math.nan
+                    q_out[i, 2] = math.nan
+                    q_out[i, 3] = math.nan
+                    flags_out[i] = flags | F_NOT_INIT
+                    continue
+                # the same entries as reset_after_gap (the batch form's door)
+                sx, sy, sz = 0.0, 0.0, 0.0
+                fix, fiy, fiz = 0.0, 0.0, GRAVITY_M_S2  # gravity along the new estimate's up
+                rest_lp_init = False
+                rest_t = 0.0
+                stance_t = 0.0
+                sat_pending = False
+                sat_stance = False
+                have_gyr = False
+                initialised = False
+                reinit = True
+            elif g_present:
+                gyr_age = 0.0
+
+        # --- Start-up: orientation of the first usable accelerometer (+ magnetometer) sample;
+        # re-initialising without a magnetometer, the heading held from before the gap
         if not initialised:
-            if a_ok and (m_ok or not use_mag) and \
-                    _init_from_vectors(acc[i], mag[i], use_mag, qtmp):
+            started = False
+            if reinit:
+                flags |= F_GAP
+            if a_ok and (m_ok or not use_mag):
+                if reinit and not use_mag:
+                    # earth north in sensor axes: the held DCM's second row
+                    qtmp[0] = 2.0 * (q1 * q2 + q0 * q3)
+                    qtmp[1] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+                    qtmp[2] = 2.0 * (q2 * q3 - q0 * q1)
+                    started = _init_from_vectors(acc[i], qtmp[:3].copy(), True, qtmp)
+                else:
+                    started = _init_from_vectors(acc[i], mag[i], use_mag, qtmp)
+            if started:
                 q0, q1, q2, q3 = qtmp[0], qtmp[1], qtmp[2], qtmp[3]
                 initialised = True
                 mag_age = 0.0
+                gyr_age = 0.0
+                if reinit:
+                    h = 0.0  # this sample starts afresh (as a batch run's first, dt 0)
+                    reinit = False
             else:
                 q_out[i, 0] = math.nan
                 q_out[i, 1] = math.nan
                 q_out[i, 2] = math.nan
                 q_out[i, 3] = math.nan
-                flags_out[i] = F_NOT_INIT
+                flags_out[i] = flags | F_NOT_INIT
                 if gyr_ok[i]:
                     lgx, lgy, lgz = gyr[i, 0], gyr[i, 1], gyr[i, 2]
                     have_gyr = True
                 continue
 
         # --- Eq. 1: body-frame rotation rate (offset already removed); gaps bridged
-        gx, gy, gz = gyr[i, 0], gyr[i, 1], gyr[i, 2]
-        g_finite = math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz)
         if gyr_ok[i]:
-            if h > gap_max:
-                flags |= F_GAP
-            elif have_gyr and last_dt > 0.0 and h > 1.5 * last_dt:
+            if have_gyr and last_dt > 0.0 and h > 1.5 * last_dt:
                 # a dropped frame: carry the rotation of the gap by the mean rate around it
                 gx, gy, gz = 0.5 * (gx + lgx), 0.5 * (gy + lgy), 0.5 * (gz + lgz)
                 flags |= F_GYR_BRIDGED
@@ -541,6 +591,8 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
     state[S_INIT] = 1.0 if initialised else 0.0
     state[S_HAVE_GYR] = 1.0 if have_gyr else 0.0
     state[S_LAST_DT] = last_dt
+    state[S_GYR_AGE] = gyr_age
+    state[S_REINIT] = 1.0 if reinit else 0.0
     if rest_on:
         state[S_BIAS], state[S_BIAS + 1], state[S_BIAS + 2] = bx, by, bz
         state[S_REST_GYR_LP], state[S_REST_GYR_LP + 1], state[S_REST_GYR_LP + 2] = rgx, rgy, rgz
@@ -556,6 +608,40 @@ def run_filter(gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, dt: np.ndarray
         state[S_STANCE_T] = stance_t
         state[S_SAT_PENDING] = 1.0 if sat_pending else 0.0
         state[S_SAT_STANCE] = 1.0 if sat_stance else 0.0
+
+
+def reset_after_gap(state: np.ndarray, orientation: np.ndarray | None = None) -> None:
+    """What the kernel does at a long gap, for the batch form to do with a better start.
+
+    Resets the memory tied to the orientation or to the time before the gap: Eq. 4's
+    correction low pass (earth axes of the old estimate), the inertial low pass of the
+    specific force (to gravity along the new estimate's up: seeded from one sample in
+    gait it would hold that sample's linear acceleration for seconds), the rest detector's low passes and timer, the stance and saturation
+    state. Keeps what belongs to the sensor: the gyro bias (rest-learnt and the PI
+    integral), the field reference. With ``orientation`` the filter starts there at its
+    next sample (give that sample Δt = 0); without, it re-initialises from the next usable
+    accelerometer (+ magnetometer) sample, keeping the held heading without a magnetometer.
+    """
+    state[S_ACC_LP:S_ACC_LP + 3] = 0.0
+    state[S_ACC_IN:S_ACC_IN + 3] = (0.0, 0.0, GRAVITY_M_S2)  # gravity along the new up
+    state[S_REST_GYR_LP:S_REST_GYR_LP + 3] = 0.0
+    state[S_REST_ACC_LP:S_REST_ACC_LP + 3] = 0.0
+    state[S_REST_LP_INIT] = 0.0
+    state[S_REST_T] = 0.0
+    state[S_STANCE_T] = 0.0
+    state[S_SAT_PENDING] = 0.0
+    state[S_SAT_STANCE] = 0.0
+    state[S_HAVE_GYR] = 0.0
+    state[S_GYR_AGE] = 0.0
+    state[S_MAG_AGE] = 0.0
+    if orientation is None:
+        state[S_INIT] = 0.0
+        state[S_REINIT] = 1.0
+    else:
+        q = np.asarray(orientation, dtype=np.float64).reshape(4)
+        state[S_Q:S_Q + 4] = q / np.linalg.norm(q)
+        state[S_INIT] = 1.0
+        state[S_REINIT] = 0.0
 
 
 def new_state(initial_orientation: np.ndarray | None = None) -> np.ndarray:
