@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fusion.rotations import FloatArray
+from fusion.settings import BRIDGE_MAX_S
 
 __all__ = [
     "DEFAULT_ACC_THRESHOLD_M_S2",
@@ -24,6 +25,7 @@ __all__ = [
     "gyro_offset",
     "initial_still_period",
     "still_mask",
+    "time_pieces",
     "valid_mask",
 ]
 
@@ -124,6 +126,17 @@ def still_mask(
     acc = as_vectors(acc_m_s2, "acc_m_s2", n)
     gv = valid_mask(gyr, gyr_valid, "gyr_valid")
     av = valid_mask(acc, acc_valid, "acc_valid")
+    pieces = time_pieces(t)
+    if len(pieces) > 1:  # no window reaches across a gap in time
+        out = np.zeros(n, dtype=bool)
+        for a, b in pieces:
+            if b - a >= 2:
+                out[a:b] = still_mask(
+                    gyr[a:b], acc[a:b], t[a:b], gyr_threshold_rad_s=gyr_threshold_rad_s,
+                    acc_threshold_m_s2=acc_threshold_m_s2, window_s=window_s,
+                    max_gyro_bias_rad_s=max_gyro_bias_rad_s, gyr_valid=gv[a:b],
+                    acc_valid=av[a:b], min_valid_fraction=min_valid_fraction)
+        return out
     dt = float(np.median(np.diff(t)))
     half = max(1, round(0.5 * window_s / dt))
     width = 2 * half + 1
@@ -140,6 +153,19 @@ def still_mask(
     # Dilate: a quiet window centred at i vouches for all of its samples i−half … i+half.
     covered = _window_sum(quiet.astype(np.float64), half) > 0.5
     return np.asarray(covered, dtype=bool)
+
+
+def time_pieces(time_s: ArrayLike) -> list[tuple[int, int]]:
+    """Sample ranges between the gaps in time longer than the filter bridges
+    (:data:`fusion.settings.BRIDGE_MAX_S`): a rest cannot last through a gap, nor a window
+    average across one."""
+    t = np.asarray(time_s, dtype=np.float64)
+    if t.size < 2:
+        return [(0, int(t.size))]
+    steps = np.diff(t)
+    cuts = np.flatnonzero(steps - np.median(steps) > BRIDGE_MAX_S) + 1
+    edges = [0, *cuts.tolist(), int(t.size)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
 
 
 def _runs(mask: BoolArray) -> list[tuple[int, int]]:
@@ -180,10 +206,11 @@ def detect_still(
     t = np.asarray(time_s, dtype=np.float64)
     dt = float(np.median(np.diff(t)))
     out = []
-    for start, stop in _runs(mask):
-        duration = t[stop - 1] - t[start] + dt
-        if duration >= min_duration_s - 1e-9:
-            out.append((start, stop))
+    for a, b in time_pieces(t):
+        for start, stop in _runs(mask[a:b]):
+            duration = t[a + stop - 1] - t[a + start] + dt
+            if duration >= min_duration_s - 1e-9:
+                out.append((a + start, a + stop))
     return out
 
 

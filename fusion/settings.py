@@ -24,7 +24,11 @@ from typing import Any, Literal
 
 import numpy as np
 
-__all__ = ["EXTENDED_BASE_VALUES", "EXTENDED_VALUES", "EXTENSION_VALUES", "FilterSettings"]
+#: The default ``FilterSettings.gap_bridge_max_s`` (s; why: its docstring).
+BRIDGE_MAX_S = 0.1
+
+__all__ = ["BRIDGE_MAX_S", "EXTENDED_BASE_VALUES", "EXTENDED_VALUES", "EXTENSION_VALUES",
+           "FilterSettings"]
 
 Integration = Literal["paper", "exact"]
 MagCorrection = Literal["vector", "heading"]
@@ -110,9 +114,18 @@ class FilterSettings:
         max_mag_interval_s: the magnetometer correction of a fresh sample is weighted by the
             time since the previous fresh one (the HMC5883L runs at ≤ 75 Hz beside a 200 Hz
             gyro), capped at this interval (s). Default 0.1.
-        gap_bridge_max_s: a sample interval longer than this is a gap; the gyro rotation over
-            a gap is bridged with the mean of the rates on both sides up to this length and
-            flagged (s). Longer gaps are still integrated, and flagged. Default 0.5.
+        gap_bridge_max_s: the longest gap in time (s without gyro data: timestamps that
+            jump or rows of missing samples, less one regular interval) that is bridged,
+            the rotation over it from the gyro rates at its ends (flagged). After a longer
+            gap the orientation is unknown and the filter re-initialises from the
+            accelerometer and magnetometer (:mod:`fusion.gaps`). Default 0.1: the bridge's
+            error grows as the gap cubed (gait's rates change within a tenth of a second)
+            while a re-initialisation costs a fixed 2–3°, and they cross near 0.12 s
+            (synthetic clean walk, seed 0, rows dropped mid-walk, extended preset, worst
+            joint angle against the gap-free run: bridged 0.2° at 20 ms, 1.6° at 100 ms,
+            2.5° at 120 ms, 17° at 200 ms, 57° at 0.5 s; re-initialised 1.7–3.2°
+            throughout). The complementary filter's own time constants do not rescue a bad
+            bridge: the tilt error decays in ≈ 1 s, the heading's in ≈ 17 s.
         gyro_samples: what a gyro sample is. ``"instantaneous"`` (a sampled rate, as the
             MPU-6050 registers): the rotation over each interval uses the mean of the rates
             at its two ends (trapezoid; the backward rule would lag by half a sample).
@@ -209,7 +222,7 @@ class FilterSettings:
     integration: Integration = "paper"
     mag_correction: MagCorrection = "heading"
     max_mag_interval_s: float = 0.1
-    gap_bridge_max_s: float = 0.5
+    gap_bridge_max_s: float = BRIDGE_MAX_S
     gyro_samples: GyroSamples = "instantaneous"
     rest_min_duration_s: float = 0.0
     rest_gyr_threshold_rad_s: float = 0.035
