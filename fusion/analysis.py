@@ -35,6 +35,7 @@ from fusion.chain import (
 from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
+from fusion.gaps import gap_counts, gap_findings, gap_spans, merge_spans, withhold_blind_spans
 from fusion.hinge_heading import constraint_knee_angles, hinge_heading_deviation_deg
 from fusion.joint_axis import constraint_knee_flexion
 from fusion.recording import ModuleSignals, Recording
@@ -69,6 +70,13 @@ class QualityFlags:
     #: (:func:`fusion.hinge_heading.hinge_heading_offset`): a field turned at either module
     #: shows here even when its strength and dip did not change; None without the hinge
     hinge_heading_deviation_deg: float | None = None
+    #: gaps in time (:mod:`fusion.gaps`: no gyro data, timestamps that jump or missing
+    #: rows): how many, the missing time in all (s), the longest (s), and how many the
+    #: filter re-initialised after (longer than it bridges)
+    gaps: int = 0
+    gap_missing_s: float = 0.0
+    longest_gap_s: float = 0.0
+    gaps_reinitialised: int = 0
 
     def to_dict(self) -> dict[str, object]:
         return dict(self.__dict__)
@@ -118,6 +126,9 @@ class Analysis:
     #: reason}`` (the 3D body needs the same alignment); empty when everything was computed.
     #: The page shows it instead of a silent "ready".
     withheld: dict[str, str] = field(default_factory=dict)
+    #: (start, stop) in seconds of the gaps in time the filter re-initialised after, any
+    #: module's (:mod:`fusion.gaps`): marked on every time axis beside ``still_periods_s``
+    gap_spans_s: tuple[tuple[float, float], ...] = ()
 
 
 def _dropped_frames(sig: ModuleSignals) -> int:
@@ -145,6 +156,7 @@ def _quality(sig: ModuleSignals, est: ModuleEstimate, judges_field: bool) -> Qua
         still_period_found=est.still is not None,
         magnetic_disturbance_share=est.diagnostics.magnetic_disturbance_share
         if judges_field and sig.mag is not None else None,
+        **gap_counts(est.gaps),
     )
 
 
@@ -223,6 +235,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         moving[still[1]:] = True
         alignment = align_chain(quats, still, moving=moving if refine_heading else None)
     notes.extend(withheld.values())
+    gap_notes, blind = gap_findings(recording, estimates)
+    notes.extend(gap_notes)
 
     refs, offsets = _aligned_references(recording, estimates)
     ours_cmp: dict[str, FloatArray] = quats
@@ -235,7 +249,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     ref_angles: dict[str, FloatArray] = {}
     if alignment is not None:
         segs = segment_orientations(quats, alignment)
-        angles = joint_angles(segs)
+        angles = withhold_blind_spans(joint_angles(segs), blind, first.time_s)
         ours_cmp = panel_orientations(segs, alignment)
         ref_segs = segment_orientations(refs, alignment)
         refs_cmp = panel_orientations(ref_segs, alignment)
@@ -281,6 +295,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         constraint_knee_flexion_deg=constraint,
         constraint_knee_angles_deg=constraint_3d,
         withheld=withheld,
+        gap_spans_s=merge_spans(sp for e in estimates.values() for sp in gap_spans(e.gaps)),
     )
 
 

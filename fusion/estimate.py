@@ -23,7 +23,7 @@ from fusion.gaps import (
     segments,
 )
 from fusion.recording import ModuleSignals
-from fusion.rest import initial_still_period
+from fusion.rest import initial_still_period, time_pieces
 from fusion.rotations import FloatArray, quat_from_acc_mag
 from fusion.settings import FilterSettings
 
@@ -114,8 +114,12 @@ def _desaturated(gyr: FloatArray, g_ok: np.ndarray, time_s: FloatArray,
     rate = 1.0 / float(np.median(np.diff(time_s)))
     if not sensor.dlpf_hz < 0.4 * rate:  # no low pass worth inverting below Nyquist
         return gyr
-    return desaturate_gyro(gyr, g_ok, rate, sensor.dlpf_hz, np.radians(sensor.gyro_range_dps),
-                           smoothing=smoothing)
+    out = gyr.copy()
+    for a, b in time_pieces(time_s):  # the chip's low pass does not run through a gap
+        if b - a >= 2 and not g_ok[a:b].all():
+            out[a:b] = desaturate_gyro(gyr[a:b], g_ok[a:b], rate, sensor.dlpf_hz,
+                                       np.radians(sensor.gyro_range_dps), smoothing=smoothing)
+    return out
 
 
 def estimate_arrays(gyr: Any, acc: Any, mag: Any, time_s: FloatArray, dt: FloatArray,

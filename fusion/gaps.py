@@ -17,7 +17,7 @@ is the time from the last sample with gyro data to the next one, less one regula
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -26,10 +26,13 @@ import numpy as np
 from fusion.rotations import FloatArray, quat_about_z, quat_from_acc_mag, quat_multiply, rotate
 
 if TYPE_CHECKING:
+    from fusion.estimate import ModuleEstimate
     from fusion.filter import DoubleStageFilter
+    from fusion.recording import Recording
 
 __all__ = ["REINIT_MIN_S", "REINIT_WINDOW_S", "Gap", "field_azimuth", "find_gaps",
-           "merge_spans", "reinit_orientation", "segments"]
+           "gap_counts", "gap_findings", "gap_spans", "merge_spans", "reinit_orientation",
+           "segments", "withhold_blind_spans"]
 
 #: Window (s) after a long gap whose mean specific force and field give the new orientation:
 #: at least two strides (a stride ≈ 1.1 s) so swing and stance accelerations cancel, short
@@ -186,3 +189,79 @@ def reinit_orientation(filt: DoubleStageFilter, gyr: FloatArray, acc: FloatArray
 def gap_spans(gaps: Sequence[Gap]) -> list[tuple[float, float]]:
     """(start, stop) in seconds of the gaps the filter re-initialised after."""
     return [(g.start_s, g.stop_s) for g in gaps if g.reinitialised]
+
+
+def gap_counts(gaps: Sequence[Gap]) -> dict[str, Any]:
+    """The quality flags' gap fields of one module (``fusion.analysis.QualityFlags``)."""
+    missing = [g.missing_s for g in gaps]
+    return {"gaps": len(gaps), "gap_missing_s": float(sum(missing)),
+            "longest_gap_s": float(max(missing, default=0.0)),
+            "gaps_reinitialised": sum(g.reinitialised for g in gaps)}
+
+
+#: Where a module's heading after a long gap rests on nothing: (start, stop) seconds.
+BlindSpans = dict[str, list[tuple[float, float]]]
+
+
+def gap_findings(recording: Recording, estimates: Mapping[str, ModuleEstimate]
+                 ) -> tuple[list[str], BlindSpans]:
+    """Notes on the long gaps, and per segment the spans whose orientation cannot be trusted:
+    after a long gap in a module without magnetometer (its heading is held from before the
+    gap, to the recording's end: nothing else re-initialises it), and a stretch between two
+    gaps too short to re-initialise from (< :data:`REINIT_MIN_S`)."""
+    notes: list[str] = []
+    blind: BlindSpans = {}
+    alike: dict[tuple[tuple[float, float], ...], list[str]] = {}
+    for seg, est in estimates.items():
+        spans = tuple(gap_spans(est.gaps))
+        if spans:
+            alike.setdefault(spans, []).append(recording.modules[seg].module)
+    for spans, mods in alike.items():
+        where = ", ".join(f"{a:.2f}–{b:.2f} s" for a, b in spans[:5])
+        more = f" and {len(spans) - 5} more" if len(spans) > 5 else ""
+        who = "every module" if len(mods) == len(estimates) > 1 else ", ".join(mods)
+        notes.append(f"{len(spans)} gap(s) in time longer than the filter bridges in "
+                     f"{who} ({where}{more}): the orientation re-initialised after each")
+    for seg, est in estimates.items():
+        sig = recording.modules[seg]
+        long = [g for g in est.gaps if g.reinitialised]
+        if not long:
+            continue
+        t = sig.time_s
+        cuts = [g.index for g in long] + [t.size]
+        for g, nxt in zip(long, cuts[1:], strict=True):
+            end = float(t[nxt - 1])
+            if sig.mag is None:
+                blind.setdefault(seg, []).append((g.stop_s, float(t[-1])))
+                notes.append(f"{sig.module} ({seg}): no magnetometer to re-initialise the "
+                             f"heading after the gap at {g.start_s:.2f} s: its joint angles "
+                             "are withheld from there on")
+                break
+            if end - g.stop_s < REINIT_MIN_S:
+                blind.setdefault(seg, []).append((g.stop_s, end))
+                notes.append(f"{sig.module} ({seg}): only {end - g.stop_s:.2f} s of data "
+                             f"after the gap at {g.start_s:.2f} s, too little to "
+                             "re-initialise from: its joint angles there are withheld")
+    return notes, blind
+
+
+def withhold_blind_spans(angles: dict[str, FloatArray], blind: BlindSpans,
+                         time_s: FloatArray) -> dict[str, FloatArray]:
+    """Joint angles NaN wherever one of the joint's two segments is blind (see
+    :func:`gap_findings`)."""
+    from fusion.conventions import JOINTS
+
+    if not blind:
+        return angles
+    out = dict(angles)
+    for j in JOINTS:
+        if j.name not in out:
+            continue
+        spans = blind.get(j.proximal, []) + blind.get(j.distal, [])
+        if not spans:
+            continue
+        a = out[j.name].copy()
+        for t0, t1 in spans:
+            a[(time_s >= t0) & (time_s <= t1)] = np.nan
+        out[j.name] = a
+    return out

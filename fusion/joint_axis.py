@@ -30,7 +30,7 @@ convention (:mod:`fusion.conventions`, knee flexion positive, axis pointing righ
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -38,9 +38,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fusion.conventions import KNEE_CHAINS
+from fusion.gaps import find_gaps
 from fusion.recording import ModuleSignals, Recording
 from fusion.rest import gyro_offset, initial_still_period
 from fusion.rotations import FloatArray, wrap_angle
+from fusion.settings import BRIDGE_MAX_S
 
 __all__ = [
     "DEFAULT_SATURATED_TAU_S",
@@ -339,11 +341,15 @@ def _first_order_recurrence(c: FloatArray, u: FloatArray, y0: float) -> FloatArr
 
 def _complementary(rate: FloatArray, acc_angle: FloatArray, acc_ok: BoolArray,
                    gyr_ok: BoolArray, rate_hz: float, tau_s: float,
-                   saturated_tau_s: float) -> FloatArray:
+                   saturated_tau_s: float, restarts: Sequence[int] = ()) -> FloatArray:
     """``α_k = λ·α_acc + (1−λ)·(α_{k−1} + Δt·rate_k)``, λ = Δt/τ where the accelerometer
     angle is usable, else 0 (gyro only); where a gyro is invalid (clipped: the rate is too
     small) τ shortens to ``saturated_tau_s``. The accelerometer angle is unwrapped over its
-    usable samples first, so a projection through ±180° does not pull by a turn."""
+    usable samples first, so a projection through ±180° does not pull by a turn.
+
+    At each of ``restarts`` (the first sample after a long gap in time, where the angle
+    before says nothing) the angle starts afresh from the same filter run backwards over
+    the samples after it: converged there, not from one accelerometer sample."""
     dt = 1.0 / rate_hz
     lam = min(dt / tau_s, 0.5)
     lam_sat = min(dt / saturated_tau_s, 0.5)
@@ -352,6 +358,14 @@ def _complementary(rate: FloatArray, acc_angle: FloatArray, acc_ok: BoolArray,
         acc[acc_ok] = np.unwrap(acc_angle[acc_ok])
     c = np.where(acc_ok, np.where(gyr_ok, 1.0 - lam, 1.0 - lam_sat), 1.0)
     u = c * dt * rate + (1.0 - c) * acc
+    edges = [*sorted(k for k in restarts if 0 < k < rate.size), rate.size]
+    for g, e in zip(edges[:-1], edges[1:], strict=True):
+        ok = acc_ok[g:e][::-1]
+        if not np.any(ok):
+            continue
+        cb = c[g:e][::-1]
+        ub = cb * dt * -rate[g:e][::-1] + (1.0 - cb) * acc[g:e][::-1]
+        c[g], u[g] = 0.0, _first_order_recurrence(cb, ub, float(acc[g:e][::-1][ok][0]))[-1]
     y0 = float(acc[acc_ok][0]) if np.any(acc_ok) else 0.0
     return _first_order_recurrence(c, u, y0)
 
@@ -363,7 +377,8 @@ def hinge_flexion(gyr1_rad_s: ArrayLike, acc1_m_s2: ArrayLike, gyr2_rad_s: Array
                   acc_valid1: ArrayLike | None = None, acc_valid2: ArrayLike | None = None,
                   tau_s: float = DEFAULT_TAU_S,
                   saturated_tau_s: float = DEFAULT_SATURATED_TAU_S,
-                  axes: HingeAxes | None = None) -> HingeFlexion:
+                  axes: HingeAxes | None = None,
+                  restarts: Sequence[int] = ()) -> HingeFlexion:
     """Flexion (deg) of a hinge between a proximal (1) and a distal (2) module.
 
     Args:
@@ -379,6 +394,8 @@ def hinge_flexion(gyr1_rad_s: ArrayLike, acc1_m_s2: ArrayLike, gyr2_rad_s: Array
             :data:`DEFAULT_SATURATED_TAU_S`.
         axes: axes identified before (e.g. on a calibration walk) instead of from these
             data; used as given, signs included.
+        restarts: the first sample after each long gap in time (:mod:`fusion.gaps`): the
+            angle is not carried across it (the samples are otherwise taken as contiguous).
     """
     if tau_s <= 0.0 or saturated_tau_s <= 0.0:
         raise ValueError("tau_s and saturated_tau_s must be positive")
@@ -403,7 +420,7 @@ def hinge_flexion(gyr1_rad_s: ArrayLike, acc1_m_s2: ArrayLike, gyr2_rad_s: Array
               & (len1 > MIN_PROJECTED_ACC_M_S2) & (len2 > MIN_PROJECTED_ACC_M_S2))
     rate = np.nan_to_num(g1 @ axes.j1 - g2 @ axes.j2)
     alpha = np.degrees(_complementary(rate, ang2 - ang1, acc_ok, gv, rate_hz, tau_s,
-                                      saturated_tau_s))
+                                      saturated_tau_s, restarts))
     if still is not None:
         alpha -= float(np.mean(alpha[still[0]:still[1]]))
     else:
@@ -434,11 +451,13 @@ class HingeFlexionTracker:
 
     def __init__(self, start: HingeFlexion, still_acc1: ArrayLike, still_acc2: ArrayLike,
                  last_gyr1: ArrayLike, last_gyr2: ArrayLike, *, tau_s: float = DEFAULT_TAU_S,
-                 saturated_tau_s: float = DEFAULT_SATURATED_TAU_S) -> None:
+                 saturated_tau_s: float = DEFAULT_SATURATED_TAU_S,
+                 bridge_max_s: float = BRIDGE_MAX_S) -> None:
         if tau_s <= 0.0 or saturated_tau_s <= 0.0:
             raise ValueError("tau_s and saturated_tau_s must be positive")
         self.axes, self.position = start.axes, start.position
         self.tau_s, self.saturated_tau_s = tau_s, saturated_tau_s
+        self.bridge_max_s = bridge_max_s  # a longer Δt is a gap in time (fusion.gaps)
         zero = np.zeros((1, 3))
         a1, _ = _accelerometer_angle(zero, zero, np.asarray(still_acc1, float).reshape(1, 3),
                                      self.position.o1_m, self.axes.j1)
@@ -472,19 +491,23 @@ class HingeFlexionTracker:
             if not (h > 0.0 and np.all(np.isfinite(g1[k])) and np.all(np.isfinite(g2[k]))):
                 out[k] = self.flexion_deg
                 continue
-            d1 = ((g1[k] - self._g1) / h).reshape(1, 3)
-            d2 = ((g2[k] - self._g2) / h).reshape(1, 3)
+            # after a long gap in time the angle before it says nothing: no ġ across the
+            # gap, no rate integrated over it, the accelerometer's angle taken whole
+            gap = h > self.bridge_max_s
+            d1 = np.zeros((1, 3)) if gap else ((g1[k] - self._g1) / h).reshape(1, 3)
+            d2 = np.zeros((1, 3)) if gap else ((g2[k] - self._g2) / h).reshape(1, 3)
             self._g1, self._g2 = g1[k].copy(), g2[k].copy()
             ang1, len1 = _accelerometer_angle(g1[k:k + 1], d1, f1[k:k + 1], self.position.o1_m,
                                               j1)
             ang2, len2 = _accelerometer_angle(g2[k:k + 1], d2, f2[k:k + 1], self.position.o2_m,
                                               j2)
-            predicted = self._alpha + h * float(g1[k] @ j1 - g2[k] @ j2)
+            predicted = self._alpha + (0.0 if gap else h * float(g1[k] @ j1 - g2[k] @ j2))
             usable = bool(av[k] and np.isfinite(ang1[0]) and np.isfinite(ang2[0])
                           and len1[0] > MIN_PROJECTED_ACC_M_S2
                           and len2[0] > MIN_PROJECTED_ACC_M_S2)
             if usable:
-                lam = min(h / (self.tau_s if gv[k] else self.saturated_tau_s), 0.5)
+                lam = 1.0 if gap else min(h / (self.tau_s if gv[k] else self.saturated_tau_s),
+                                          0.5)
                 target = predicted + float(wrap_angle(ang2[0] - ang1[0] - predicted))
                 self._alpha = (1.0 - lam) * predicted + lam * target
             else:
@@ -500,7 +523,8 @@ def _rate_hz(sig: ModuleSignals) -> float:
 
 
 def constraint_knee_flexion(recording: Recording, *, still: tuple[int, int] | None = None,
-                            tau_s: float = DEFAULT_TAU_S) -> dict[str, HingeFlexion]:
+                            tau_s: float = DEFAULT_TAU_S,
+                            bridge_max_s: float = BRIDGE_MAX_S) -> dict[str, HingeFlexion]:
     """Magnetometer-free knee flexion, per knee whose thigh and shank modules are present.
 
     Returns ``{"left_knee": HingeFlexion, "right_knee": ...}`` (a knee is left out when a
@@ -522,11 +546,14 @@ def constraint_knee_flexion(recording: Recording, *, still: tuple[int, int] | No
         if rest is None:
             rest = initial_still_period(g1, a1, s1.time_s, gyr_valid=s1.gyr_valid,
                                         acc_valid=s1.acc_valid)
+        restarts = sorted({g.index for s, g_ in ((s1, g1), (s2, g2))
+                           for g in find_gaps(s.time_s, g_, bridge_max_s=bridge_max_s)
+                           if g.reinitialised})
         try:
             out[knee] = hinge_flexion(g1, a1, g2, a2, _rate_hz(s1), still=rest,
                                       valid1=s1.gyr_valid, valid2=s2.gyr_valid,
                                       acc_valid1=s1.acc_valid, acc_valid2=s2.acc_valid,
-                                      tau_s=tau_s)
+                                      tau_s=tau_s, restarts=restarts)
         except ValueError:
             continue
     return out

@@ -82,8 +82,10 @@ from app.importers.limits import (
     MIN_CSV_ROWS,
 )
 from fusion.conventions import GRAVITY_M_S2, MODULE_SEGMENTS, SEGMENT_MODULES, SEGMENTS
+from fusion.gaps import find_gaps, gap_counts
 from fusion.recording import ModuleSignals, Recording, SensorConfig
 from fusion.rotations import FloatArray
+from fusion.settings import BRIDGE_MAX_S
 
 __all__ = ["CSV_FORMAT_VERSION", "CSV_SCHEMA", "csv_template", "import_csv",
            "recording_to_csv"]
@@ -600,6 +602,7 @@ def import_csv(data: bytes, *, filename: str = "<csv>", max_nan_run_s: float = M
                                 column_number=1)
     median_dt = float(np.median(dt))
     eff_dt = np.minimum(np.concatenate([dt[:1], dt]), median_dt)  # increment intervals
+    time_gaps = _time_gaps(t, rows, warnings)
 
     segments = _segments(header, path)
     by_module: dict[int, dict[str, list[_Column]]] = {}
@@ -678,12 +681,32 @@ def import_csv(data: bytes, *, filename: str = "<csv>", max_nan_run_s: float = M
         "duration_s": float(t[-1] - t[0]),
         "sample_rate_hz": cfg_kw.get("sample_rate_hz"),
         "modules": module_report,
+        "time_gaps": time_gaps,
         "warnings": warnings,
         "import_seconds": elapsed,
         "import_mb_per_s": len(data) / 1e6 / elapsed if elapsed > 0 else None,
         "parser_mb_per_s": len(data) / 1e6 / t_parse if t_parse > 0 else None,
     })
     return dataclasses.replace(rec, metadata={**meta, "import_report": report})
+
+
+def _time_gaps(t: FloatArray, rows: _Rows, warnings: list[str]) -> dict[str, Any]:
+    """Timestamps that jump (a radio drop, a pause in the logging): accepted, reported.
+
+    The filter bridges a gap up to ``FilterSettings.gap_bridge_max_s`` and re-initialises
+    after a longer one (:mod:`fusion.gaps`); the report lists where (the first 20)."""
+    gaps = find_gaps(t, bridge_max_s=BRIDGE_MAX_S)
+    listed = [{"line": rows.line(g.index), "start_s": g.start_s, "stop_s": g.stop_s,
+               "missing_s": g.missing_s} for g in gaps[:_MAX_IGNORED_LISTED]]
+    counts = gap_counts(gaps)
+    if gaps:
+        longest = max(gaps, key=lambda g: g.missing_s)
+        warnings.append(
+            f"time_s jumps {len(gaps)} time(s): {counts["gap_missing_s"]:.4g} s without data "
+            f"in all, the longest {longest.missing_s:.4g} s before line "
+            f"{rows.line(longest.index)}; {counts['gaps_reinitialised']} longer than the "
+            f"{BRIDGE_MAX_S:g} s the filter bridges (it re-initialises after those)")
+    return {**counts, "list": listed}
 
 
 def _check_plausible(arr: FloatArray, chan: _Channel, cols: Sequence[_Column],
