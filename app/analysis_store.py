@@ -28,7 +28,8 @@ BA_GROUP = "ba"
 def analysis_to_npz(a: Analysis) -> bytes:
     arrays: dict[str, np.ndarray] = {
         "time_s": np.asarray(a.time_s),
-        "still_periods_s": np.asarray(a.still_periods_s, dtype=np.float64).reshape(-1, 2)}
+        "still_periods_s": np.asarray(a.still_periods_s, dtype=np.float64).reshape(-1, 2),
+        "gap_spans_s": np.asarray(a.gap_spans_s, dtype=np.float64).reshape(-1, 2)}
     for group in _GROUPS:
         for name, arr in getattr(a, group).items():
             arrays[f"{group}/{name}"] = np.asarray(arr, dtype=np.float32)
@@ -53,6 +54,8 @@ class StoredAnalysis:
     groups: dict[str, dict[str, np.ndarray]]
     #: (k, 2) rest intervals of the pelvis in seconds (empty for analyses stored before them)
     still_periods_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    #: (k, 2) gaps in time the filter re-initialised after, in seconds (empty before them)
+    gap_spans_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 def load_npz(data: bytes) -> StoredAnalysis:
@@ -63,8 +66,10 @@ def load_npz(data: bytes) -> StoredAnalysis:
                 group, name = key.split("/", 1)
                 groups.setdefault(group, {})[name] = z[key].astype(np.float64)
         still = z["still_periods_s"] if "still_periods_s" in z.files else np.zeros((0, 2))
+        gaps = z["gap_spans_s"] if "gap_spans_s" in z.files else np.zeros((0, 2))
         return StoredAnalysis(z["time_s"].astype(np.float64), groups,
-                              np.asarray(still, dtype=np.float64).reshape(-1, 2))
+                              np.asarray(still, dtype=np.float64).reshape(-1, 2),
+                              np.asarray(gaps, dtype=np.float64).reshape(-1, 2))
 
 
 def _finite(x: float) -> float | None:

@@ -281,6 +281,7 @@ def get_session(session_id: str, request: Request, st: State, who: CurrentPrinci
         out.timeline = {"t0": float(t[0]) if t.size else 0.0,
                         "t1": float(t[-1]) if t.size else 0.0,
                         "still_periods": stored.still_periods_s.round(3).tolist(),
+                        "gaps": stored.gap_spans_s.round(3).tolist(),
                         "events": events}
     record(st, who, "view", session_id, request, coalesce_s=VIEW_COALESCE_S)
     return out

@@ -127,6 +127,11 @@ export function playbackBar(pb, { onMarker }) {
         marks.append(h("span", { class: "mark-still", title: `still ${a.toFixed(1)}–${b.toFixed(1)} s`,
           style: { left: pct(a), width: `${(100 * (b - a) / span).toFixed(3)}%` } }));
       }
+      for (const [a, b] of tl.gaps || []) {
+        marks.append(h("span", { class: "mark-gap", title: `no data ${a.toFixed(2)}–${b.toFixed(2)} s `
+          + "(a gap in time: the orientation started afresh after it)",
+          style: { left: pct(a), width: `max(2px, ${(100 * (b - a) / span).toFixed(3)}%)` } }));
+      }
       for (const ev of tl.events || []) {
         marks.append(h("span", { class: "mark-event", title: `${ev.label} at ${ev.t_s.toFixed(2)} s`,
           style: { left: pct(ev.t_s) } }));

@@ -12,7 +12,8 @@ export const PLOT_CONFIG = {
 export const FONT = { family: "system-ui, -apple-system, 'Segoe UI', Roboto, sans-serif",
   size: 12, color: "#1a202c" };
 
-/** Shapes of a time plot: still periods and events. The cursor is not a shape: moving a
+/** Shapes of a time plot: still periods, gaps in time (no data; the filter started afresh
+ *  after each) and events. The cursor is not a shape: moving a
  *  shape is a Plotly relayout (a redraw of the whole plot), far too slow for 21 plots at 60
  *  Hz; it is a DOM line over the plot area (see `Cursors`). `t` is kept for callers. */
 export function timeShapes(t, timeline) {
@@ -20,6 +21,11 @@ export function timeShapes(t, timeline) {
   for (const [a, b] of (timeline && timeline.still_periods) || []) {
     shapes.push({ type: "rect", xref: "x", yref: "paper", x0: a, x1: b, y0: 0, y1: 1,
       fillcolor: "rgba(113, 128, 150, 0.16)", line: { width: 0 }, layer: "below" });
+  }
+  for (const [a, b] of (timeline && timeline.gaps) || []) {
+    shapes.push({ type: "rect", xref: "x", yref: "paper", x0: a, x1: b, y0: 0, y1: 1,
+      fillcolor: "rgba(197, 48, 48, 0.14)", line: { width: 1, color: "rgba(197, 48, 48, 0.6)",
+        dash: "dot" }, layer: "below", name: "gap" });
   }
   for (const ev of (timeline && timeline.events) || []) {
     shapes.push({ type: "line", xref: "x", yref: "paper", x0: ev.t_s, x1: ev.t_s, y0: 0, y1: 1,

@@ -3,6 +3,7 @@ import { h } from "./dom.js";
 import { SEGMENTS, label } from "./conventions.js";
 
 const pct = (x) => `${(100 * x).toFixed(1)} %`;
+const secs = (x) => (x >= 100 ? `${x.toFixed(0)} s` : `${Number(x.toPrecision(2))} s`);
 //: fusion.hinge_heading.DEVIATION_FLAG_DEG: a shank whose 9-axis heading relative to the thigh
 //: strays further than this from the knee hinge's is flagged (undisturbed walk: ≤ 1.4°)
 const HINGE_FLAG_DEG = 5;
@@ -20,6 +21,10 @@ export function segmentIssues(q) {
     out.push(`magnetometer stale/invalid ${pct(q.mag_stale_or_invalid_share)}`);
   }
   if (q.gyro_bridged_samples) out.push(`${q.gyro_bridged_samples} gyroscope samples bridged`);
+  if (q.gaps) {
+    out.push(`${q.gaps} gap(s) in time, ${secs(q.gap_missing_s)} without data (longest `
+      + `${secs(q.longest_gap_s)}; re-initialised after ${q.gaps_reinitialised || 0})`);
+  }
   if (q.still_period_found === false) out.push("no still period found (gyro offset not estimated)");
   if (q.magnetic_disturbance_share > 0.01) {
     out.push(`magnetic field disturbed ${pct(q.magnetic_disturbance_share)} of the time `
@@ -66,8 +71,18 @@ export function qualitySummary(quality) {
     + "its strength and dip stayed put. Where flagged, read the green knee angles (heading from "
     + "the hinge) rather than the 9-axis rotation and adduction; the ankle below that shank "
     + "shares its heading, so its rotation is suspect too")] : [];
+  const gapped = segs.filter((s) => quality[s].gaps);
+  const longest = Math.max(0, ...gapped.map((s) => quality[s].longest_gap_s || 0));
+  const reinit = gapped.filter((s) => quality[s].gaps_reinitialised);
+  const gaps = gapped.length ? [flag(false, `gaps in time: ${gapped.map(label).join(", ")} `
+    + `(longest ${secs(longest)})`, "time without data (a radio drop, counter gaps, a pause in the "
+    + `logging): bridged by the gyroscope up to 0.1 s; after a longer one the orientation `
+    + `started afresh from the accelerometer and magnetometer (${reinit.length ? reinit.map(label)
+      .join(", ") : "none"}). Marked red on every time axis.\n${gapped.map((s) => `${label(s)}: `
+      + `${segmentIssues(quality[s]).filter((t) => t.includes("gap")).join("")}`).join("\n")}`)] : [];
   return [
     flag(dropped === 0, `dropped frames: ${dropped}`),
+    ...gaps,
     flag(invalid.length === 0, invalid.length ? `invalid samples: ${invalid.map(label).join(", ")}`
       : "invalid samples: none", invalid.map((s) => `${label(s)}: ${segmentIssues(quality[s])
       .join("; ")}`).join("\n")),

@@ -65,7 +65,7 @@ export function mountSessionView(root, id, tabName = "overview") {
     try { full = await joints.loadFull(); } catch (e) { console.warn("joints", e); }
     if (!alive) return;
     const tr = (full && full.t_range) || [0, 1];
-    const timeline = { t0: tr[0], t1: tr[1], still_periods: [], events: [], ...(s.timeline || {}) };
+    const timeline = { t0: tr[0], t1: tr[1], still_periods: [], gaps: [], events: [], ...(s.timeline || {}) };
     const dt = full && full.n_samples > 1 ? (tr[1] - tr[0]) / (full.n_samples - 1) : 0.01;
     const pb = new Playback(timeline.t0, timeline.t1, Math.max(0.01, dt));
     const ctx = { id, session: s, timeline, pb, joints };
