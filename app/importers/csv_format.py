@@ -702,7 +702,7 @@ def _time_gaps(t: FloatArray, rows: _Rows, warnings: list[str]) -> dict[str, Any
     if gaps:
         longest = max(gaps, key=lambda g: g.missing_s)
         warnings.append(
-            f"time_s jumps {len(gaps)} time(s): {counts["gap_missing_s"]:.4g} s without data "
+            f"time_s jumps {len(gaps)} time(s): {counts['gap_missing_s']:.4g} s without data "
             f"in all, the longest {longest.missing_s:.4g} s before line "
             f"{rows.line(longest.index)}; {counts['gaps_reinitialised']} longer than the "
             f"{BRIDGE_MAX_S:g} s the filter bridges (it re-initialises after those)")
