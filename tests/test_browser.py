@@ -708,3 +708,36 @@ def test_a_field_turned_at_the_shank_is_flagged_by_the_knee_hinge(
             _shot(page, shots, "hinge-flag")
     finally:
         context.close()
+
+
+def test_a_gap_in_time_is_marked_on_every_time_axis(browser: Browser, tmp_path: Path,
+                                                     shots: Path) -> None:
+    """An upload of the walk's CSV with a 5 s jump in its timestamps (issue 14, item 8): every
+    joint plot carries the gap as a shape, the scrubber marks it, the header names it."""
+    from test_gaps import gap_csv
+
+    context = browser.new_context(viewport={"width": 1366, "height": 768})
+    page = context.new_page()
+    try:
+        with ServerProcess(tmp_path / "data") as srv:
+            with srv.client() as c:
+                made = c.post("/api/subjects", json={"code": "GAP-1", "height_m": None})
+                assert made.status_code == 201, made.text
+                r = c.post("/api/sessions", data={"subject_code": "GAP-1"},
+                           files=[("file", ("gap.csv", io.BytesIO(gap_csv(5.0))))])
+                assert r.status_code == 202, r.text
+                sid = str(r.json()["id"])
+                assert wait_ready(c, sid)["state"] == "ready"
+                timeline = c.get(f"/api/sessions/{sid}").json()["timeline"]
+                assert len(timeline["gaps"]) == 1
+            sign_in(context, *as_admin(srv))
+            page.goto(f"{srv.url}/#/session/{sid}")
+            _wait_points(page, ".joint-plot", 6)
+            marked = page.eval_on_selector_all(".joint-plot", """els => els.map(e =>
+                (e.layout.shapes || []).filter(s => s.name === 'gap').map(s => [s.x0, s.x1]))""")
+            assert len(marked) == 6 and all(m == timeline["gaps"] for m in marked), marked
+            expect(page.locator(".mark-gap")).to_have_count(1)
+            expect(page.locator("#quality-summary")).to_contain_text("gaps in time")
+            _shot(page, shots, "gap-marked")
+    finally:
+        context.close()
