@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from itertools import pairwise
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -92,7 +93,7 @@ def find_gaps(time_s: Any, gyr: Any = None, *, bridge_max_s: float,
 def segments(n: int, gaps: Iterable[Gap]) -> list[tuple[int, int]]:
     """Sample ranges between the re-initialising gaps: where one filter run is continuous."""
     cuts = [0, *sorted(g.index for g in gaps if g.reinitialised), n]
-    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+    return [(a, b) for a, b in pairwise(cuts) if b > a]
 
 
 def merge_spans(spans: Iterable[tuple[float, float]]) -> tuple[tuple[float, float], ...]:

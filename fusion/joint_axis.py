@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Final
 
 import numpy as np
@@ -359,7 +360,7 @@ def _complementary(rate: FloatArray, acc_angle: FloatArray, acc_ok: BoolArray,
     c = np.where(acc_ok, np.where(gyr_ok, 1.0 - lam, 1.0 - lam_sat), 1.0)
     u = c * dt * rate + (1.0 - c) * acc
     edges = [*sorted(k for k in restarts if 0 < k < rate.size), rate.size]
-    for g, e in zip(edges[:-1], edges[1:], strict=True):
+    for g, e in pairwise(edges):
         ok = acc_ok[g:e][::-1]
         if not np.any(ok):
             continue

@@ -616,11 +616,12 @@ def reset_after_gap(state: np.ndarray, orientation: np.ndarray | None = None) ->
     Resets the memory tied to the orientation or to the time before the gap: Eq. 4's
     correction low pass (earth axes of the old estimate), the inertial low pass of the
     specific force (to gravity along the new estimate's up: seeded from one sample in
-    gait it would hold that sample's linear acceleration for seconds), the rest detector's low passes and timer, the stance and saturation
-    state. Keeps what belongs to the sensor: the gyro bias (rest-learnt and the PI
-    integral), the field reference. With ``orientation`` the filter starts there at its
-    next sample (give that sample Δt = 0); without, it re-initialises from the next usable
-    accelerometer (+ magnetometer) sample, keeping the held heading without a magnetometer.
+    gait it would hold that sample's linear acceleration for seconds), the rest detector's
+    low passes and timer, the stance and saturation state. Keeps what belongs to the
+    sensor: the gyro bias (rest-learnt and the PI integral), the field reference. With
+    ``orientation`` the filter starts there at its next sample (give that sample Δt = 0);
+    without, it re-initialises from the next usable accelerometer (+ magnetometer) sample,
+    keeping the held heading without a magnetometer.
     """
     state[S_ACC_LP:S_ACC_LP + 3] = 0.0
     state[S_ACC_IN:S_ACC_IN + 3] = (0.0, 0.0, GRAVITY_M_S2)  # gravity along the new up

@@ -5,6 +5,7 @@ attitude, the upright posture of the sensor-to-segment alignment, and the headin
 
 from __future__ import annotations
 
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -165,7 +166,7 @@ def time_pieces(time_s: ArrayLike) -> list[tuple[int, int]]:
     steps = np.diff(t)
     cuts = np.flatnonzero(steps - np.median(steps) > BRIDGE_MAX_S) + 1
     edges = [0, *cuts.tolist(), int(t.size)]
-    return list(zip(edges[:-1], edges[1:], strict=True))
+    return list(pairwise(edges))
 
 
 def _runs(mask: BoolArray) -> list[tuple[int, int]]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from functools import cache
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -176,7 +177,8 @@ def test_an_xsens_recording_with_counter_gaps_analyses(tmp_path: Path) -> None:
     assert (q.gaps, q.gaps_reinitialised) == (2, 1)
     assert q.longest_gap_s == pytest.approx(1.0)
     assert all(a.quality[s].gaps == 1 for s in a.quality if s != "right_shank")
-    assert a.gap_spans_s == ((pytest.approx(a.time_s[ROW - 1]), pytest.approx(a.time_s[ROW + 200])),)
+    t = a.time_s
+    assert a.gap_spans_s == ((pytest.approx(t[ROW - 1]), pytest.approx(t[ROW + 200])),)
     lost = slice(ROW + 21, ROW + 200)  # beyond the 0.1 s bridge the orientation is unknown
     assert np.all(np.isnan(a.sensor_quat["right_shank"][lost]))
     for j in ("right_knee", "right_ankle", "left_knee"):
@@ -211,7 +213,7 @@ def test_chunked_streaming_equals_batch_across_gaps() -> None:
         f = DoubleStageFilter(s, initial_orientation=[1, 0, 0, 0])
         edges = [0, *cuts, 3000]
         parts = []
-        for a, b in zip(edges[:-1], edges[1:], strict=True):
+        for a, b in pairwise(edges):
             if b > a:
                 parts.append(f.update(d["gyr"][a:b], d["acc"][a:b], d["mag"][a:b], d["dt"][a:b]))
                 f.restore(FilterState.from_dict(f.state.to_dict()))
