@@ -38,6 +38,7 @@ from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS, KNEE_CHAINS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
 from fusion.functional_axes import SegmentAxis, knee_hinge_axes, leg_axes
+from fusion.gaps import gap_counts, gap_findings, gap_spans, merge_spans, withhold_blind_spans
 from fusion.hinge_heading import constraint_knee_angles, hinge_heading_deviation_deg
 from fusion.joint_axis import (
     HingeAxes,
@@ -85,6 +86,13 @@ class QualityFlags:
     flexion_axis: SegmentAxis | None = None
     #: where this module was aligned when not on the common window (a module that fidgeted)
     alignment_note: str | None = None
+    #: gaps in time (:mod:`fusion.gaps`: no gyro data, timestamps that jump or missing
+    #: rows): how many, the missing time in all (s), the longest (s), and how many the
+    #: filter re-initialised after (longer than it bridges)
+    gaps: int = 0
+    gap_missing_s: float = 0.0
+    longest_gap_s: float = 0.0
+    gaps_reinitialised: int = 0
 
     def to_dict(self) -> dict[str, object]:
         d = dict(self.__dict__)
@@ -143,6 +151,9 @@ class Analysis:
     #: each knee's signed hinge axes (thigh ``j1``, shank ``j2`` sensor frames) behind the
     #: ``constraint_knee_*`` fields
     hinge_axes: dict[str, HingeAxes] = field(default_factory=dict)
+    #: (start, stop) in seconds of the gaps in time the filter re-initialised after, any
+    #: module's (:mod:`fusion.gaps`): marked on every time axis beside ``still_periods_s``
+    gap_spans_s: tuple[tuple[float, float], ...] = ()
 
 
 def _dropped_frames(sig: ModuleSignals) -> int:
@@ -170,6 +181,7 @@ def _quality(sig: ModuleSignals, est: ModuleEstimate, judges_field: bool) -> Qua
         still_period_found=est.still is not None,
         magnetic_disturbance_share=est.diagnostics.magnetic_disturbance_share
         if judges_field and sig.mag is not None else None,
+        **gap_counts(est.gaps),
     )
 
 
@@ -262,6 +274,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             for seg, why in own_window.items():
                 notes.append(f"{_label(recording, seg)} {why}")
     notes.extend(withheld.values())
+    gap_notes, blind = gap_findings(recording, estimates)
+    notes.extend(gap_notes)
 
     refs, offsets = _aligned_references(recording, estimates)
     ours_cmp: dict[str, FloatArray] = quats
@@ -274,7 +288,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     ref_angles: dict[str, FloatArray] = {}
     if alignment is not None:
         segs = segment_orientations(chain_quats, alignment)
-        angles = joint_angles(segs)
+        angles = withhold_blind_spans(joint_angles(segs), blind, first.time_s)
         ours_cmp = panel_orientations(segs, alignment)
         ref_segs = segment_orientations(refs, alignment)
         refs_cmp = panel_orientations(ref_segs, alignment)
@@ -324,6 +338,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         constraint_knee_angles_deg=constraint_3d,
         withheld=withheld,
         hinge_axes={k: v.axes for k, v in knees.items()},
+        gap_spans_s=merge_spans(sp for e in estimates.values() for sp in gap_spans(e.gaps)),
     )
 
 
