@@ -204,7 +204,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
                       calibrations: Mapping[str, CalibrationRecord] | None = None,
                       strides: Sequence[tuple[int, int]] | None = None,
                       refine_heading: bool = True,
-                      constraint_knees: bool = True) -> Analysis:
+                      constraint_knees: bool = True,
+                      body_headings: bool = True) -> Analysis:
     """Run both stages on every module and compare with the recording's reference.
 
     Args:
@@ -215,6 +216,9 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         refine_heading: take the body heading from the walking direction (batch only).
         constraint_knees: also compute the magnetometer-free knee flexion and the knee
             angles with the hinge-constraint heading (``constraint_knee_*`` fields).
+        body_headings: check every leg module's heading against the body's constraints and
+            replace the contradicting ones (:mod:`fusion.body_headings`); False keeps every
+            magnetometer heading (for comparisons).
     """
     settings = settings or FilterSettings()
     calibrations = calibrations or {}
@@ -260,8 +264,9 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             for side in ("left", "right"):
                 axes.update(leg_axes(quats, side, moving, main,
                                      {s: recording.modules[s].gyro_rates() for s in quats}))
-            body = constrain_headings(quats, axes, moving, rate_hz)
-            chain_quats, checks = body.sensor_quat, body.checks
+            if body_headings:
+                body = constrain_headings(quats, axes, moving, rate_hz)
+                chain_quats, checks = body.sensor_quat, body.checks
             own_window = windows.own_window
             shared = windows.per_segment["pelvis"]
             alignment = align_chain(

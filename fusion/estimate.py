@@ -120,6 +120,10 @@ def _longest_rest(gyr: FloatArray, acc: FloatArray, time_s: FloatArray, g_ok: np
     return _settled(max(rests, key=lambda r: r[1] - r[0]), time_s)
 
 
+#: Shortest rest (s) a start without an initial stand may take its orientation from.
+START_REST_MIN_S = 0.3
+
+
 def _start_from_first_rest(gyr: FloatArray, acc: FloatArray, mag: FloatArray | None,
                            time_s: FloatArray, dt: FloatArray, g_ok: np.ndarray,
                            a_ok: np.ndarray, m_ok: np.ndarray | None, params: FusionParams,
@@ -128,7 +132,10 @@ def _start_from_first_rest(gyr: FloatArray, acc: FloatArray, mag: FloatArray | N
     or None (the filter then starts from its first sample, as a stream must)."""
     if gyr.shape[0] < 2:
         return None
-    rests = detect_still(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok)
+    # a short rest does for an orientation (not for Eq. 1's offset): the nearer the start,
+    # the less gyro drift the carry back collects
+    rests = detect_still(gyr, acc, time_s, gyr_valid=g_ok, acc_valid=a_ok,
+                         min_duration_s=START_REST_MIN_S)
     if not rests:
         return None
     r0, r1 = rests[0]

@@ -60,12 +60,11 @@ def test_knee_flexion_better_of_9axis_and_no_magnetometer_within_6_deg(
     assert best is not None and best <= 6.0
 
 
+# the page draws the hinge heading's adduction and rotation only (its flexion is the 9-axis
+# line's twin)
 @pytest.mark.parametrize(("knee", "method"), [
-    pytest.param("left_knee", "9-axis", marks=NOT_YET),
-    pytest.param("left_knee", "no magnetometer", marks=NOT_YET),
-    ("right_knee", "9-axis"),
-    pytest.param("right_knee", "no magnetometer", marks=NOT_YET),
-])
+    (knee, method) for knee in ("left_knee", "right_knee")
+    for method in ("9-axis", "no magnetometer")])
 def test_every_knee_flexion_line_the_page_draws_within_10_deg(
         ev: dict[str, Any], knee: str, method: str) -> None:
     row = ev[knee]["flexion"]["methods"][method]
@@ -76,12 +75,27 @@ def test_every_knee_flexion_line_the_page_draws_within_10_deg(
 
 @pytest.mark.parametrize(("joint", "angle"), [
     ("left_hip", "flexion"), ("right_hip", "flexion"),
-    pytest.param("left_ankle", "dorsiflexion", marks=NOT_YET), ("right_ankle", "dorsiflexion"),
+    ("left_ankle", "dorsiflexion"), ("right_ankle", "dorsiflexion"),
 ])
 def test_hip_and_ankle_flexion_within_8_deg_where_vicon_is_clean(
         ev: dict[str, Any], joint: str, angle: str) -> None:
     assert ev[joint][angle]["truth"] == "Vicon, clean"
     assert _rmse(ev, joint, angle, "9-axis") <= 8.0
+
+
+def test_the_left_shanks_bad_heading_is_named(run: nw.UploadRun) -> None:
+    """The left shank's magnetometer puts it ≈ 174° from its thigh (the 35°/40° knee of the
+    first real walk): the body's constraints name it, its joints take the constraint heading,
+    and no module of the right leg or the thighs is touched."""
+    q = run.analysis.quality
+    shank = q["left_shank"].heading_check
+    assert shank is not None and shank.replaced and shank.reference == "left_thigh"
+    assert abs(shank.deviation_deg["left_thigh"]) > 150.0
+    for seg in ("left_thigh", "right_thigh", "right_shank", "right_foot"):
+        chk = q[seg].heading_check
+        assert chk is not None and not chk.replaced, seg
+    assert any(n.startswith("Left shank (M3): its magnetometer heading contradicts")
+               for n in run.analysis.notes)
 
 
 def test_the_xsens_baseline_is_measured_beside_through_the_same_stage_2(

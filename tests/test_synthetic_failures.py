@@ -192,35 +192,33 @@ def test_mag_rotation_turns_one_field_keeping_norm_and_dip() -> None:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_today_a_turned_shank_field_spoils_that_knee(seed: int) -> None:
-    """Today (extended filter, the suit's figure-eight calibrations): the left shank's field
-    turned by 110° makes the left 9-axis knee 25° off in flexion and 15° in adduction
-    (measured 25.6/14.9/2.9° seed 0, 25.5/15.0/2.9° seed 1; 0.3/0.1/0.0° undisturbed;
-    without the calibrations 26.8/13.3/2.4° and 29.6/15.4/5.2°) — the
-    real neura-walk left knee: 35° flexion RMSE against Vicon. The hinge-heading knee is as
-    far off (25.3/15.1/2.8°: it is zeroed at the standing posture, whose heading is the bad
-    one) and the hinge-heading deviation does not flag it (1.0–1.2°, flag 5°); nor does
-    the norm/dip check (disturbed share 0). The right knee's
-    flexion stays within 1° but its adduction grows to ≈ 5.3° (from 0.0°): the walking-
-    direction heading refinement pools the swing axes of all four leg segments, so the one
-    bad shank turns the common body heading (fusion.chain.walking_heading).
-    Fixed (issue 14, item 2), the left knee must come within a few degrees."""
-    from fusion.hinge_heading import DEVIATION_FLAG_DEG
-
+def test_a_turned_shank_field_is_named_and_its_knee_holds(seed: int) -> None:
+    """The left shank's field turned by 110° for the whole walk (norm and dip unchanged: the
+    real neura-walk left shank). With every magnetometer heading kept (``body_headings=False``,
+    the analysis before issue 14) the left 9-axis knee is 25° off in flexion and 15° in
+    adduction (measured 25.6/14.9/2.9° seed 0, 25.5/15.0/2.9° seed 1), the hinge-heading knee
+    as far (zeroed at the standing posture, whose heading is the bad one), and neither the
+    hinge deviation nor the norm/dip check flags it. With the body's check the shank is named,
+    its joints take the knee constraint's heading, and the left knee is within 1.5° on every
+    angle (measured 0.29/0.22/0.72° and 0.31/0.19/0.73°), the right knee untouched."""
     w, an = session(seed, "rotation"), extended_analysis(seed, "rotation")
+    before = analyse_recording(w.recording, EXTENDED, body_headings=False,
+                               calibrations=suit_calibrations(seed, "clean"))
     left, right = knee_rmse_deg(an, w, "left"), knee_rmse_deg(an, w, "right")
     left_c = knee_rmse_deg(an, w, "left", constraint=True)
-    plain = knee_rmse_deg(extended_analysis(seed), session(seed), "left")
-    msg = (f"9-axis left knee {left.round(1)}°, hinge-heading {left_c.round(1)}°, right "
-           f"{right.round(1)}°, undisturbed left {plain.round(1)}°")
-    assert np.all(plain < 1.0), msg
-    assert left[0] > 15.0 and left[1] > 8.0, msg  # today: far off
-    assert left_c[0] > 15.0, msg  # the hinge heading keeps the standing error
-    assert right[0] < 2.0 and right[1] < 8.0, msg
-    q = an.quality["left_shank"]
-    assert q.magnetic_disturbance_share is not None and q.magnetic_disturbance_share < 0.05
-    assert q.hinge_heading_deviation_deg is not None
-    assert q.hinge_heading_deviation_deg < DEVIATION_FLAG_DEG, q  # not flagged today
+    left_before = knee_rmse_deg(before, w, "left")
+    msg = (f"9-axis left knee {left.round(2)}°, hinge-heading {left_c.round(2)}°, right "
+           f"{right.round(2)}°, without the check {left_before.round(1)}°")
+    assert left_before[0] > 15.0 and left_before[1] > 8.0, msg  # the failure it fixes
+    assert np.all(left < 1.5) and np.all(left_c < 1.5), msg
+    assert np.all(right < 1.0), msg
+    chk = an.quality["left_shank"].heading_check
+    assert chk is not None and chk.replaced and chk.reference == "left_thigh", chk
+    assert 90.0 < abs(chk.deviation_deg["left_thigh"]) < 130.0, chk
+    for seg in ("left_thigh", "left_foot", "right_thigh", "right_shank", "right_foot"):
+        other = an.quality[seg].heading_check
+        assert other is not None and not other.replaced, (seg, other)
+    assert sum("contradicts the body" in n for n in an.notes) == 1, an.notes
 
 
 def test_mag_rotation_in_walk_with_turn_and_pause() -> None:
@@ -379,28 +377,30 @@ def test_fidget_moves_one_module_in_the_stand_only() -> None:
 
 
 @pytest.mark.parametrize("protocol", ["walk", "turn_and_pause"])
-def test_today_a_fidget_withholds_joint_angles(protocol: str) -> None:
-    """Today: one fidgeting thigh in a 5 s stand and the analysis gives no joint angles
-    ("no common initial still period") although six modules stood still and the walk has
-    still stands later (the end; the pause). Fixed (issue 14, item 3: the best quasi-static
-    window, per module where needed), it must give them."""
+def test_a_fidget_in_the_stand_still_gives_joint_angles(protocol: str) -> None:
+    """One fidgeting thigh in a 5 s stand: before issue 14 no joint angles ("no common
+    initial still period"). Now the alignment takes the best upright rest anywhere (here a
+    stretch of the stand between two fidgets that all seven share) and the fidgeting thigh's
+    gyro offset its longest rest (the end stand): the left knee is within 2° in flexion and
+    as good in rotation as the undisturbed walk (measured 0.73/4.06/1.66°; the lab's knee
+    adduction is 3–6° for every walk)."""
     if protocol == "walk":
         w = session(0, "fidget")
     else:
         w = walk_with_turn_and_pause(0, "clean", still_s=5.0, fidget=Fidget())
     an = analyse_recording(w.recording, EXTENDED)
-    reason = joint_angles_withheld(an)
-    assert reason is not None and reason.startswith("no common initial still period"), reason
-    assert an.joint_angles_deg == {}
+    assert joint_angles_withheld(an) is None, an.notes
+    e = np.sqrt(np.nanmean((an.joint_angles_deg["left_knee"]
+                            - w.truth.joint_angles_deg["left_knee"]) ** 2, axis=0))
+    assert e[0] < 2.0 and e[2] < 3.0, e
     assert len(an.still_periods_s) >= 1  # later stands exist
 
 
 def test_capture_starting_while_walking() -> None:
     """``capture_start_s = still_s + 1``: the capture begins a second into the first walk;
     the motion is the plain session's, shifted (to 1e-9), events and phases count from the
-    capture's start, the pause is the first upright still window — and today the analysis
-    withholds joint angles. Fixed (issue 14, item 3), it must give them from the pause (or
-    a functional calibration from walking)."""
+    capture's start, the pause is the first upright still window, and the analysis gives
+    joint angles from it."""
     plain = walk_with_turn_and_pause(0, "ideal")
     start = 4.0
     w = walk_with_turn_and_pause(0, "ideal", capture_start_s=start)
@@ -419,10 +419,16 @@ def test_capture_starting_while_walking() -> None:
     assert walk(0, "ideal", capture_start_s=0.0).recording.metadata == walk(
         0, "ideal").recording.metadata
     assert w.stride_ranges("right")  # strides still split at the bouts
-    an = analyse_recording(walk_with_turn_and_pause(0, "clean", capture_start_s=start)
-                           .recording, EXTENDED)
-    reason = joint_angles_withheld(an)
-    assert reason is not None and reason.startswith("no common initial still period"), reason
+    clean = walk_with_turn_and_pause(0, "clean", capture_start_s=start)
+    an = analyse_recording(clean.recording, EXTENDED)
+    # before issue 14: no joint angles; now aligned on the pause, the filters started from
+    # it carried back to the first sample: the knees within 2° in flexion over the whole
+    # capture, the first seconds included (measured 0.9° left, 0.5° right)
+    assert joint_angles_withheld(an) is None, an.notes
+    for knee in ("left_knee", "right_knee"):
+        e = np.sqrt(np.nanmean((an.joint_angles_deg[knee][:, 0]
+                                - clean.truth.joint_angles_deg[knee][:, 0]) ** 2))
+        assert e < 2.0, (knee, e)
     pause = next(p for p in ev.phases if p[0] == "pause")
     assert any(a <= pause[1] + 0.5 and b >= pause[2] - 0.5 for a, b in an.still_periods_s), (
         an.still_periods_s, pause)
