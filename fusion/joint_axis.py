@@ -36,6 +36,7 @@ from itertools import pairwise
 from typing import Final
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from fusion.conventions import KNEE_CHAINS
@@ -324,29 +325,36 @@ def _accelerometer_angle(g: FloatArray, dg: FloatArray, a: FloatArray, o: FloatA
     return np.arctan2(py, px), np.hypot(px, py)
 
 
-def _first_order_recurrence(c: FloatArray, u: FloatArray, y0: float) -> FloatArray:
-    """``y_k = c_k·y_{k−1} + u_k`` vectorised: blocks short enough for Π c to stay ≥ e⁻³⁰."""
-    n = c.size
+@njit(cache=True, nogil=True)
+def _wrapped_recurrence(gain: FloatArray, step: FloatArray, acc: FloatArray,
+                        y0: float) -> FloatArray:  # pragma: no cover - compiled
+    """``y_k = p_k + g_k·wrap(acc_k − p_k)`` with the prediction ``p_k = y_{k−1} + step_k``:
+    the accelerometer angle pulls by its difference to the prediction within ±π, so a
+    projection that passes ±180° (noise, an axis far off) can never add a turn."""
+    n = gain.size
     out = np.empty(n)
-    log_c = np.log(np.maximum(c, 1e-300))
-    worst = max(float(-log_c.min()), 1e-12)
-    block = max(1, int(30.0 / worst))
-    prev = y0
-    for s in range(0, n, block):
-        e = min(n, s + block)
-        p = np.exp(np.cumsum(log_c[s:e]))
-        out[s:e] = p * (prev + np.cumsum(u[s:e] / p))
-        prev = float(out[e - 1])
+    y = y0
+    for k in range(n):
+        p = y + step[k]
+        g = gain[k]
+        if g > 0.0:
+            d = acc[k] - p
+            d = (d + np.pi) % (2.0 * np.pi) - np.pi
+            y = p + g * d
+        else:
+            y = p
+        out[k] = y
     return out
 
 
 def _complementary(rate: FloatArray, acc_angle: FloatArray, acc_ok: BoolArray,
                    gyr_ok: BoolArray, rate_hz: float, tau_s: float,
                    saturated_tau_s: float, restarts: Sequence[int] = ()) -> FloatArray:
-    """``α_k = λ·α_acc + (1−λ)·(α_{k−1} + Δt·rate_k)``, λ = Δt/τ where the accelerometer
-    angle is usable, else 0 (gyro only); where a gyro is invalid (clipped: the rate is too
-    small) τ shortens to ``saturated_tau_s``. The accelerometer angle is unwrapped over its
-    usable samples first, so a projection through ±180° does not pull by a turn.
+    """``α_k = α_pred + λ·wrap(α_acc − α_pred)``, ``α_pred = α_{k−1} + Δt·rate_k``; λ = Δt/τ
+    where the accelerometer angle is usable, else 0 (gyro only); where a gyro is invalid
+    (clipped: the rate is too small) τ shortens to ``saturated_tau_s``. The difference is
+    wrapped against the prediction, not the accelerometer angle unwrapped on its own: that
+    counted whole turns on the real neura-walk knees (0 → 1048° over 10 s).
 
     At each of ``restarts`` (the first sample after a long gap in time, where the angle
     before says nothing) the angle starts afresh from the same filter run backwards over
@@ -354,21 +362,28 @@ def _complementary(rate: FloatArray, acc_angle: FloatArray, acc_ok: BoolArray,
     dt = 1.0 / rate_hz
     lam = min(dt / tau_s, 0.5)
     lam_sat = min(dt / saturated_tau_s, 0.5)
-    acc = np.zeros_like(acc_angle)
-    if np.any(acc_ok):
-        acc[acc_ok] = np.unwrap(acc_angle[acc_ok])
-    c = np.where(acc_ok, np.where(gyr_ok, 1.0 - lam, 1.0 - lam_sat), 1.0)
-    u = c * dt * rate + (1.0 - c) * acc
-    edges = [*sorted(k for k in restarts if 0 < k < rate.size), rate.size]
-    for g, e in pairwise(edges):
-        ok = acc_ok[g:e][::-1]
+    acc = np.where(acc_ok, acc_angle, 0.0)
+    gain = np.where(acc_ok, np.where(gyr_ok, lam, lam_sat), 0.0)
+    step = dt * rate
+    starts = [0, *sorted(k for k in restarts if 0 < k < rate.size)]
+    edges = [*starts, rate.size]
+    out = np.empty(rate.size)
+    for a, e in pairwise(edges):
+        ok = acc_ok[a:e]
         if not np.any(ok):
+            y0 = float(out[a - 1]) if a > 0 else 0.0
+            out[a:e] = y0 + np.cumsum(step[a:e])
             continue
-        cb = c[g:e][::-1]
-        ub = cb * dt * -rate[g:e][::-1] + (1.0 - cb) * acc[g:e][::-1]
-        c[g], u[g] = 0.0, _first_order_recurrence(cb, ub, float(acc[g:e][::-1][ok][0]))[-1]
-    y0 = float(acc[acc_ok][0]) if np.any(acc_ok) else 0.0
-    return _first_order_recurrence(c, u, y0)
+        if a == 0:
+            y0 = float(acc[a:e][ok][0]) - float(step[0])
+        else:  # converged backwards over the piece, then forwards from there
+            back = _wrapped_recurrence(gain[a:e][::-1].copy(), -step[a:e][::-1].copy(),
+                                       acc[a:e][::-1].copy(),
+                                       float(acc[a:e][::-1][ok[::-1]][0]))
+            y0 = float(back[-1]) - float(step[a])
+        out[a:e] = _wrapped_recurrence(gain[a:e].copy(), step[a:e].copy(), acc[a:e].copy(),
+                                       y0)
+    return out
 
 
 def hinge_flexion(gyr1_rad_s: ArrayLike, acc1_m_s2: ArrayLike, gyr2_rad_s: ArrayLike,

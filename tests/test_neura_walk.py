@@ -211,3 +211,27 @@ def test_evaluate_takes_an_analysis_too(run: nw.UploadRun, ev: dict[str, Any],
                 assert (d is None) == (s["rmse_deg"] is None)
                 if d is not None:
                     assert d == pytest.approx(s["rmse_deg"], abs=0.01), (joint, angle, method)
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_the_hinge_flexion_cannot_run_away_even_with_the_gyro_axes(side: str) -> None:
+    """Seel's gyro-identified axes are wrong on this walk (the thighs roll on their long
+    axes) and the flexion once ran to 1048° (left) and 365° (right): the accelerometer angle,
+    unwrapped on its own, counted whole turns. Pulled within ±180° of the prediction it
+    stays a knee angle whatever the axes: inside −20…120° and back near zero at the end
+    stand (measured −3…76° and 0.9°, −13…58° and −5.4°)."""
+    from app.importers.registry import import_files
+    from fusion.joint_axis import hinge_flexion
+
+    files = sorted((nw.neura_dir() / "imu").glob("*.txt"))
+    rec = import_files(files, [f.name for f in files],
+                       options={"mapping": nw.DEVICE_SEGMENTS}).recording
+    th, sh = rec.modules[f"{side}_thigh"], rec.modules[f"{side}_shank"]
+    g1, a1, g2, a2 = th.gyro_rates(), th.specific_force(), sh.gyro_rates(), sh.specific_force()
+    assert g1 is not None and a1 is not None and g2 is not None and a2 is not None
+    t = th.time_s
+    still = (int(np.searchsorted(t, 2.0)), int(np.searchsorted(t, 9.0)))
+    f = hinge_flexion(g1, a1, g2, a2, 100.0, still=still).flexion_deg
+    assert -20.0 < float(f.min()) and float(f.max()) < 120.0
+    end = (t > 22.0) & (t < 24.5)
+    assert abs(float(np.mean(f[end]))) < 10.0
