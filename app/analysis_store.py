@@ -93,4 +93,7 @@ def analysis_summary(a: Analysis) -> dict[str, Any]:
     }
     quality = {seg: q.to_dict() for seg, q in a.quality.items()}
     return {"agreement": agreement, "quality": quality, "notes": list(a.notes),
-            "withheld": dict(a.withheld), "settings": a.settings.to_dict()}
+            "withheld": dict(a.withheld), "settings": a.settings.to_dict(),
+            "range_flags": {m: {j: {ang: f.to_dict() for ang, f in per.items()}
+                                for j, per in joints.items()}
+                            for m, joints in a.range_flags.items()}}

@@ -46,6 +46,7 @@ from fusion.joint_axis import (
     constraint_knee_flexion,
     identify_hinge_axes,
 )
+from fusion.physiology import RangeFlag, flag_series
 from fusion.recording import ModuleSignals, Recording
 from fusion.rest import detect_still, gyro_offset, still_mask
 from fusion.rotations import FloatArray, euler_zyx
@@ -151,6 +152,11 @@ class Analysis:
     #: each knee's signed hinge axes (thigh ``j1``, shank ``j2`` sensor frames) behind the
     #: ``constraint_knee_*`` fields
     hinge_axes: dict[str, HingeAxes] = field(default_factory=dict)
+    #: per joint-angle method (``"joint_angles"``, ``"constraint_knee_flexion"``,
+    #: ``"constraint_knee_angles"``), joint and angle: the share outside the joint's
+    #: physiological range and the worst value (:mod:`fusion.physiology`) — a number the page
+    #: flags, never draws as truth
+    range_flags: dict[str, dict[str, dict[str, RangeFlag]]] = field(default_factory=dict)
     #: (start, stop) in seconds of the gaps in time the filter re-initialised after, any
     #: module's (:mod:`fusion.gaps`): marked on every time axis beside ``still_periods_s``
     gap_spans_s: tuple[tuple[float, float], ...] = ()
@@ -343,6 +349,9 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         constraint_knee_angles_deg=constraint_3d,
         withheld=withheld,
         hinge_axes={k: v.axes for k, v in knees.items()},
+        range_flags={name: flag_series(series) for name, series in (
+            ("joint_angles", angles), ("constraint_knee_flexion", constraint),
+            ("constraint_knee_angles", constraint_3d)) if series},
         gap_spans_s=merge_spans(sp for e in estimates.values() for sp in gap_spans(e.gaps)),
     )
 
