@@ -250,6 +250,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     checks: dict[str, HeadingCheck] = {}
     axes: dict[str, SegmentAxis] = {}
     own_window: dict[str, str] = {}
+    align_windows: dict[str, tuple[int, int]] = {}
+    align_moving: np.ndarray | None = None
     chain_quats = quats
     if not _shares_time_base(recording):
         withheld["joint_angles"] = "modules do not share one time base: joint angles not " \
@@ -275,8 +277,10 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
                 chain_quats, checks = body.sensor_quat, body.checks
             own_window = windows.own_window
             shared = windows.per_segment["pelvis"]
+            align_windows = dict(windows.per_segment)
+            align_moving = moving if refine_heading else None
             alignment = align_chain(
-                chain_quats, shared, moving=moving if refine_heading else None,
+                chain_quats, shared, moving=align_moving,
                 windows={s: w for s, w in windows.per_segment.items() if w != shared},
                 right_earth=_right_from_legs(chain_quats, axes, shared))
             for seg, chk in checks.items():
@@ -288,9 +292,10 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     gap_notes, blind = gap_findings(recording, estimates)
     notes.extend(gap_notes)
 
-    refs, offsets = _aligned_references(recording, estimates)
-    ours_cmp: dict[str, FloatArray] = quats
-    refs_cmp = refs
+    refs = _references(recording, estimates, chain_quats, align_windows)
+    offsets = refs.offsets
+    ours_cmp: dict[str, FloatArray] = chain_quats
+    refs_cmp = refs.segments
     segs: dict[str, FloatArray] = {}
     angles: dict[str, FloatArray] = {}
     joint_agr: dict[str, dict[str, AgreementStats]] = {}
@@ -301,8 +306,16 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         segs = segment_orientations(chain_quats, alignment)
         angles = withhold_blind_spans(joint_angles(segs), blind, first.time_s)
         ours_cmp = panel_orientations(segs, alignment)
-        ref_segs = segment_orientations(refs, alignment)
-        refs_cmp = panel_orientations(ref_segs, alignment)
+        refs_cmp = panel_orientations(segment_orientations(refs.segments, alignment),
+                                      alignment)
+        ref_alignment = alignment
+        if refs.own_alignment and "pelvis" in refs.joints:
+            ref_alignment = align_chain(
+                refs.joints, alignment.still, moving=align_moving,
+                windows={s: w for s, w in align_windows.items()
+                         if s in refs.joints and w != alignment.still},
+                right_earth=_right_from_legs(refs.joints, axes, alignment.still))
+        ref_segs = segment_orientations(refs.joints, ref_alignment)
         ref_angles = joint_angles(ref_segs)
         joint_agr, joint_pts = _joint_agreement(angles, ref_angles, strides)
     constraint: dict[str, FloatArray] = {}
@@ -435,27 +448,53 @@ def _still_periods(recording: Recording) -> tuple[tuple[float, float], ...]:
     return tuple((float(t[a]), float(t[b - 1])) for a, b in runs)
 
 
-def _aligned_references(recording: Recording, estimates: Mapping[str, ModuleEstimate]
-                        ) -> tuple[dict[str, FloatArray], dict[str, float | None]]:
-    """The recording's reference (DMP or vendor filter) for each fused module, invalid
-    samples as NaN. A 6-axis reference (the DMP has no magnetometer: arbitrary heading per
-    module) is turned onto our heading by one constant rotation about the vertical from the
-    initial still period, so both sources can share one sensor-to-segment alignment.
-    Returns the references and the heading offset (deg) applied to each."""
-    refs: dict[str, FloatArray] = {}
+@dataclass(frozen=True)
+class _References:
+    """The recording's reference (DMP or vendor filter), per fused module, invalid samples NaN.
+
+    - ``joints``: what the reference's joint angles and 3D ghost come from. A 6-axis
+      reference (the DMP has no magnetometer: arbitrary heading per module) is turned onto our
+      heading by one constant rotation about the vertical over the module's still period, so
+      it shares our sensor-to-segment alignment; a reference with its own heading (the Xsens
+      filter) is kept as it is and aligned on its own orientations (``own_alignment``).
+    - ``segments``: what the per-segment agreement compares. For a reference with its own
+      heading each module's constant heading offset to ours (its own heading reference,
+      e.g. 122° at the real neura-walk left shank) is removed first: it is not disagreement
+      about motion. ``offsets`` are those constants (deg), for the panel to say so.
+    """
+
+    joints: dict[str, FloatArray]
+    segments: dict[str, FloatArray]
+    offsets: dict[str, float | None]
+    own_alignment: bool
+
+
+def _references(recording: Recording, estimates: Mapping[str, ModuleEstimate],
+                ours: Mapping[str, FloatArray],
+                windows: Mapping[str, tuple[int, int]]) -> _References:
+    joints: dict[str, FloatArray] = {}
+    segments: dict[str, FloatArray] = {}
     offsets: dict[str, float | None] = {}
-    needs_heading = not recording.config.reference_has_magnetometer
+    own = recording.config.reference_has_magnetometer
     for seg, est in estimates.items():
         sig = recording.modules[seg]
         if sig.ref_quat is None or sig.ref_valid is None:
             continue
         ref = np.where(sig.ref_valid[:, None], sig.ref_quat, np.nan)
         offset = None
-        if needs_heading and est.still is not None:
-            ref, offset = align_heading(est.quat, ref, est.still)
-        refs[seg] = ref
+        if not own:
+            span = est.still or windows.get(seg)
+            if span is not None:
+                ref, offset = align_heading(est.quat, ref, span)
+            joints[seg] = segments[seg] = ref
+        else:
+            joints[seg] = ref
+            try:
+                segments[seg], offset = align_heading(ours[seg], ref, (0, ref.shape[0]))
+            except ValueError:
+                segments[seg] = ref
         offsets[seg] = offset
-    return refs, offsets
+    return _References(joints, segments, offsets, own)
 
 
 def _joint_agreement(angles: Mapping[str, FloatArray], ref_angles: Mapping[str, FloatArray],

@@ -235,3 +235,20 @@ def test_the_hinge_flexion_cannot_run_away_even_with_the_gyro_axes(side: str) ->
     assert -20.0 < float(f.min()) and float(f.max()) < 120.0
     end = (t > 22.0) & (t < 24.5)
     assert abs(float(np.mean(f[end]))) < 10.0
+
+
+def test_a_vendor_filters_own_heading_is_not_reported_as_disagreement(
+        run: nw.UploadRun) -> None:
+    """The Xsens filter keeps its own heading reference per sensor: constant offsets of up to
+    115° to ours (the left shank's and foot's). The segment agreement removes each sensor's
+    constant (stating it), so what remains is disagreement about motion (was a yaw RMSE of
+    122° at the left shank, a knee 'internal rotation RMSE' of 110°); the joint agreement
+    compares the vendor's joint angles as they are, through its own alignment."""
+    an = run.analysis
+    for seg, ag in an.reference_agreement.items():
+        assert ag.heading_offset_deg is not None, seg
+        assert ag.geodesic_rmse_deg < 10.0, (seg, ag.geodesic_rmse_deg)
+    assert abs(an.reference_agreement["left_foot"].heading_offset_deg or 0.0) > 90.0
+    for joint, per in an.joint_agreement.items():
+        for angle, st in per.items():
+            assert st.rmse < 15.0, (joint, angle, st.rmse)
