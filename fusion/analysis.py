@@ -51,6 +51,7 @@ from fusion.recording import ModuleSignals, Recording
 from fusion.rest import detect_still, gyro_offset, still_mask
 from fusion.rotations import FloatArray, euler_zyx
 from fusion.settings import FilterSettings
+from fusion.vendor_orientation import vendor_estimate
 
 if TYPE_CHECKING:
     from fusion.calibration import CalibrationRecord
@@ -87,6 +88,9 @@ class QualityFlags:
     flexion_axis: SegmentAxis | None = None
     #: where this module was aligned when not on the common window (a module that fidgeted)
     alignment_note: str | None = None
+    #: "fusion" (stage 1 of this project) or "vendor" (no gyroscope: the file's own
+    #: orientation as recorded; the fusion rows of the panels are not applicable)
+    orientation_source: str = "fusion"
     #: gaps in time (:mod:`fusion.gaps`: no gyro data, timestamps that jump or missing
     #: rows): how many, the missing time in all (s), the longest (s), and how many the
     #: filter re-initialised after (longer than it bridges)
@@ -230,17 +234,28 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     calibrations = calibrations or {}
     notes: list[str] = []
     estimates: dict[str, ModuleEstimate] = {}
+    vendor: dict[str, ModuleSignals] = {}
+    ref_name = recording.config.reference_name or "reference"
     for seg, sig in recording.modules.items():
         if sig.gyro_rates() is None or sig.specific_force() is None:
-            notes.append(f"{sig.module} ({seg}): no gyroscope/accelerometer — fusion not "
-                         "applicable, reference shown as recorded")
+            if sig.ref_quat is not None and np.any(np.isfinite(sig.ref_quat)):
+                estimates[seg], vendor[seg] = vendor_estimate(sig)
+                continue
+            notes.append(f"{_label(recording, seg)}: no gyroscope/accelerometer and no "
+                         "vendor orientation — left out")
             continue
         params = FusionParams(settings=settings, calibration=calibrations.get(sig.module),
                               sensor=recording.config)
         estimates[seg] = estimate_module(sig, params)
         notes.extend(_field_warnings(sig, params.calibration, estimates[seg].still))
     if not estimates:
-        raise ValueError("no module has gyroscope and accelerometer data: nothing to fuse")
+        raise ValueError("no module has a gyroscope and accelerometer, nor a vendor "
+                         "orientation: nothing to analyse")
+    if vendor:
+        names = ", ".join(_label(recording, s) for s in vendor)
+        notes.append(f"{names}: no gyroscope — the orientation is the recorded {ref_name} one "
+                     "(stage 1 not applicable; joint angles and 3D from it)")
+        recording = replace(recording, modules={**recording.modules, **vendor})
 
     quats = {seg: e.quat for seg, e in estimates.items()}
     first = next(iter(recording.modules.values()))
@@ -278,11 +293,12 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             own_window = windows.own_window
             shared = windows.per_segment["pelvis"]
             align_windows = dict(windows.per_segment)
+            right = _right_from_legs(chain_quats, axes, shared)
             align_moving = moving if refine_heading else None
             alignment = align_chain(
                 chain_quats, shared, moving=align_moving,
                 windows={s: w for s, w in windows.per_segment.items() if w != shared},
-                right_earth=_right_from_legs(chain_quats, axes, shared))
+                right_earth=right)
             for seg, chk in checks.items():
                 if chk.replaced:
                     notes.append(_replaced_note(recording, seg, chk))
@@ -292,7 +308,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     gap_notes, blind = gap_findings(recording, estimates)
     notes.extend(gap_notes)
 
-    refs = _references(recording, estimates, chain_quats, align_windows)
+    refs = _references(recording, {s: e for s, e in estimates.items() if s not in vendor},
+                       chain_quats, align_windows)
     offsets = refs.offsets
     ours_cmp: dict[str, FloatArray] = chain_quats
     refs_cmp = refs.segments
@@ -344,7 +361,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         quality={seg: replace(_quality(recording.modules[seg], e, settings.mag_norm_tolerance > 0),
                               hinge_heading_deviation_deg=deviation.get(seg),
                               heading_check=checks.get(seg), flexion_axis=axes.get(seg),
-                              alignment_note=own_window.get(seg))
+                              alignment_note=own_window.get(seg),
+                              orientation_source="vendor" if seg in vendor else "fusion")
                  for seg, e in estimates.items()},
         alignment=alignment,
         segment_quat=segs,

@@ -50,6 +50,10 @@ __all__ = [
 #: the horizontal part of this axis matters, so the module may be tilted on the sacrum.
 PELVIS_FORWARD_AXIS = np.array([1.0, 0.0, 0.0])
 EARTH_UP = np.array([0.0, 0.0, 1.0])
+#: The walking direction refines the body's heading from the legs' flexion axes only within
+#: this angle (deg): the axes' own error is a few degrees; a walk that set off turned is not
+#: the stand's facing direction.
+MAX_WALK_TURN_DEG = 30.0
 
 
 def mean_quaternion(q: FloatArray) -> FloatArray:
@@ -132,7 +136,11 @@ def align_chain(q_sensors: Mapping[str, FloatArray], still: tuple[int, int], *,
             frame of that moment, which the pelvis (aligned on ``still``) gives.
         right_earth: the body's right (ENU, at ``still``) when known from the legs
             (:mod:`fusion.functional_axes`): the body frame's heading then needs no mounting
-            convention for the pelvis module (an Xsens pelvis sensor's +x points up).
+            convention for the pelvis module (an Xsens pelvis sensor's +x points up). The
+            walking direction (``moving``) refines it only where the two agree within
+            :data:`MAX_WALK_TURN_DEG`: it says where the body faced in the stand only if the
+            walk went straight ahead from it (the paper's protocol; the OpenSense example
+            walk turns 90° first, and flexion then read as adduction).
     """
     windows = dict(windows or {})
     win = {seg: windows.get(seg, still) for seg in q_sensors}
@@ -162,8 +170,12 @@ def align_chain(q_sensors: Mapping[str, FloatArray], still: tuple[int, int], *,
     offsets = offsets_for(q_body)
     if moving is not None and np.count_nonzero(moving) > 10:
         segs = segment_orientations(q_sensors, ChainAlignment(q_body, offsets, still))
-        q_body = walking_heading(segs, q_body, moving)
-        offsets = offsets_for(q_body)
+        walked = walking_heading(segs, q_body, moving)
+        turn = float(np.degrees(np.arccos(np.clip(
+            rotate(walked, [0.0, 0.0, 1.0]) @ rotate(q_body, [0.0, 0.0, 1.0]), -1.0, 1.0))))
+        if right_earth is None or turn <= MAX_WALK_TURN_DEG:
+            q_body = walked
+            offsets = offsets_for(q_body)
     return ChainAlignment(q_body, offsets, still)
 
 

@@ -374,3 +374,28 @@ def test_large_file_parses_fast(tmp_path: Path) -> None:
     elapsed = time.perf_counter() - t0
     assert ex.signals.n_samples == n and ex.packet_counter[-1] == n - 1
     assert elapsed < 5.0
+
+
+@pytest.mark.skipif(not WALK.is_dir(),
+                    reason="the OpenSense example walk is not in ../shared")
+def test_the_opensense_walk_without_gyros_gets_joint_angles_from_the_vendor() -> None:
+    """acc + the Xsens filter's matrix, no gyro (was "nothing to fuse"): stage 2 runs on the
+    vendor orientations, the page's fusion rows are not applicable (``orientation_source``),
+    and the knees look like walking knees — flexion 60–70° in swing, adduction small (before
+    the walking direction was checked against the legs' axes the subject's 90° turn after
+    the stand put 60–70° of flexion into adduction)."""
+    from app.importers.registry import import_files
+    from fusion import FilterSettings, analyse_recording
+
+    d = WALK
+    files = [f for f in sorted(d.iterdir()) if f.suffix in (".txt", ".xml")]
+    rec = import_files(files, [f.name for f in files]).recording
+    assert all(m.gyr_rad_s is None for m in rec.modules.values())
+    an = analyse_recording(rec, FilterSettings.extended())
+    assert not an.withheld and any("no gyroscope" in n for n in an.notes), an.notes
+    assert {q.orientation_source for q in an.quality.values()} == {"vendor"}
+    assert an.reference_agreement == {}  # the vendor against itself: not applicable
+    for knee in ("left_knee", "right_knee"):
+        lo, hi = np.nanpercentile(an.joint_angles_deg[knee], [1, 99], axis=0)
+        assert 50.0 < hi[0] < 80.0 and lo[0] > -10.0, (knee, lo, hi)
+        assert -20.0 < lo[1] and hi[1] < 20.0, (knee, lo, hi)
