@@ -232,7 +232,7 @@ def test_the_hinge_flexion_cannot_run_away_even_with_the_gyro_axes(side: str) ->
     t = th.time_s
     still = (int(np.searchsorted(t, 2.0)), int(np.searchsorted(t, 9.0)))
     f = hinge_flexion(g1, a1, g2, a2, 100.0, still=still).flexion_deg
-    assert -20.0 < float(f.min()) and float(f.max()) < 120.0
+    assert float(f.min()) > -20.0 and float(f.max()) < 120.0
     end = (t > 22.0) & (t < 24.5)
     assert abs(float(np.mean(f[end]))) < 10.0
 

@@ -398,4 +398,4 @@ def test_the_opensense_walk_without_gyros_gets_joint_angles_from_the_vendor() ->
     for knee in ("left_knee", "right_knee"):
         lo, hi = np.nanpercentile(an.joint_angles_deg[knee], [1, 99], axis=0)
         assert 50.0 < hi[0] < 80.0 and lo[0] > -10.0, (knee, lo, hi)
-        assert -20.0 < lo[1] and hi[1] < 20.0, (knee, lo, hi)
+        assert lo[1] > -20.0 and hi[1] < 20.0, (knee, lo, hi)
