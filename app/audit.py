@@ -50,9 +50,11 @@ log = logging.getLogger("gaitdash.audit")
 #: (``via=cookie`` or ``token``) or a review link opened (``via=review_link``), with
 #: ``result=ok`` or ``refused`` — a refused one names the account if the name exists, else
 #: the principal is ``unknown`` (a typed name may be a password in the wrong field);
-#: ``sign_out``: a credential signed out.
+#: ``sign_out``: a credential signed out; ``remap``: an Xsens session re-imported with a new
+#: sensor → segment mapping (``detail``: how many sensors placed and left out).
 Action = Literal["view", "view_3d", "export", "delete", "upload", "marker", "live_start",
-                 "live_stop", "calibrate", "erase", "share", "account", "sign_in", "sign_out"]
+                 "live_stop", "calibrate", "erase", "share", "account", "sign_in", "sign_out",
+                 "remap"]
 ACTIONS: tuple[str, ...] = get_args(Action)
 
 #: repeated views of one session by one principal within this many seconds are one viewing:

@@ -7,6 +7,8 @@ export — starts from one immutable, checksummed artifact.
 
 from __future__ import annotations
 
+import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +19,12 @@ from app.importers.session_format import export_session
 from app.models import Artifact, Session, Subject, check_subject_code
 from fusion import Recording
 
-__all__ = ["import_error_detail", "run_import", "store_recording", "store_session"]
+__all__ = ["RAW_SET_NAME", "import_error_detail", "raw_upload_files", "run_import",
+           "store_recording", "store_session"]
+
+#: the artifact holding an upload of several files (an Xsens set): the files under their
+#: upload names, so the session can be re-imported (re-mapped) from exactly what was sent
+RAW_SET_NAME = "upload-set.zip"
 
 
 def _subject_id(db_session: Any, code: str | None, created_by: str) -> str | None:
@@ -54,8 +61,10 @@ def store_recording(st: Any, session_id: str, recording: Recording, *, source: s
 def store_session(st: Any, recording: Recording, *, owner: str, source_format: str,
                   source_filename: str, subject_code: str | None = None, notes: str = "",
                   report: dict[str, Any] | None = None, raw_upload: Path | None = None,
+                  raw_files: Sequence[tuple[Path, str]] | None = None,
                   calibration_used: dict[str, Any] | None = None) -> str:
-    """Store the recording (and the raw upload, if any) and queue its analysis.
+    """Store the recording (and the raw upload, if any: one file as it came, several —
+    ``raw_files``, (path, upload name) — as one zip) and queue its analysis.
 
     Without an explicit ``calibration_used`` the modules' newest calibration records are
     used, copied into the session so later calibrations never change this analysis.
@@ -81,6 +90,11 @@ def store_session(st: Any, recording: Recording, *, owner: str, source_format: s
             with st.db.session() as s:
                 s.add(Artifact(session_id=session_id, kind="upload", relpath=f.relpath,
                                sha256=f.sha256, size_bytes=f.size_bytes))
+        elif raw_files:
+            f = st.store.put_file(session_id, RAW_SET_NAME, _zip_files(st, raw_files))
+            with st.db.session() as s:
+                s.add(Artifact(session_id=session_id, kind="upload", relpath=f.relpath,
+                               sha256=f.sha256, size_bytes=f.size_bytes))
     except Exception:
         st.store.delete_session(session_id)
         with st.db.session() as s:
@@ -90,6 +104,48 @@ def store_session(st: Any, recording: Recording, *, owner: str, source_format: s
         raise
     st.jobs.submit(session_id)
     return session_id
+
+
+def _member_name(name: str, k: int) -> str:
+    base = Path(name.replace("\\", "/")).name
+    return base if base not in ("", ".", "..") else f"file{k + 1}"
+
+
+def _zip_files(st: Any, files: Sequence[tuple[Path, str]]) -> Path:
+    """The files in one zip (a temp file of the store), each under its upload name."""
+    tmp = st.store.temp_file(".zip")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=6) as z:
+        for k, (path, name) in enumerate(files):
+            z.write(path, _member_name(name, k))
+    return Path(tmp)
+
+
+def raw_upload_files(st: Any, session_id: str, dest: Path) -> tuple[list[str], list[str]]:
+    """A session's raw upload unpacked into ``dest``: (paths, upload names), checksum
+    verified. Raises LookupError when the session kept none (uploaded before sets were
+    kept, or live)."""
+    with st.db.session() as s:
+        sess = s.get(Session, session_id)
+        art = next((a for a in sess.artifacts if a.kind == "upload"), None) if sess else None
+        if sess is None or art is None:
+            raise LookupError(f"session {session_id} kept no raw upload")
+        relpath, digest, filename = art.relpath, art.sha256, sess.source_filename
+    if not st.store.verify(relpath, digest):
+        raise RuntimeError(f"raw upload {relpath} fails its checksum")
+    src = st.store.path(relpath)
+    if Path(relpath).name != RAW_SET_NAME:  # one file, as it came
+        return [str(src)], [filename or src.name]
+    paths, names = [], []
+    with zipfile.ZipFile(src) as z:
+        for k, info in enumerate(z.infolist()):
+            name = _member_name(info.filename, k)
+            target = dest / f"{k:02d}-{name}"
+            with z.open(info) as fin, open(target, "wb") as fout:
+                while chunk := fin.read(1 << 20):
+                    fout.write(chunk)
+            paths.append(str(target))
+            names.append(name)
+    return paths, names
 
 
 def import_error_detail(e: ImportFormatError) -> dict[str, Any]:

@@ -21,10 +21,20 @@ from app.models import Analysis, Artifact, Job, Session, utcnow
 from app.storage import ArtifactStore
 from fusion import CalibrationRecord, FilterSettings, analyse_recording
 
-__all__ = ["MAX_ATTEMPTS", "JobRunner"]
+__all__ = ["MAX_ATTEMPTS", "JobRunner", "reference_of"]
 
 log = logging.getLogger("gaitdash.jobs")
 MAX_ATTEMPTS = 3
+
+
+def reference_of(recording: Any) -> dict[str, Any] | None:
+    """The recording's reference as the page names it (``SensorConfig.reference_name``:
+    "DMP", "Xsens" …), None when no module carries one."""
+    if not any(sig.ref_quat is not None for sig in recording.modules.values()):
+        return None
+    cfg = recording.config
+    return {"name": cfg.reference_name or "reference",
+            "has_magnetometer": bool(cfg.reference_has_magnetometer)}
 
 
 class JobRunner:
@@ -126,7 +136,8 @@ class JobRunner:
                                sha256=stored.sha256, size_bytes=stored.size_bytes))
                 s.add(Analysis(session_id=session_id, settings=summary["settings"],
                                quality=summary["quality"], agreement=summary["agreement"],
-                               notes=summary["notes"]))
+                               notes=summary["notes"], withheld=summary.get("withheld") or {},
+                               reference=reference_of(recording)))
                 done.state = "ready"
                 done.error = None
                 job = s.get(Job, job_id)

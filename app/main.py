@@ -158,7 +158,18 @@ def create_app(settings: Settings) -> FastAPI:
 
     app.add_middleware(CredentialGate)  # inside SecurityHeaders: its 401s get the headers too
     app.add_middleware(SecurityHeaders)
-    from app.routers import auth, health, live, modules, sessions, sharing, subjects, users, viewer
+    from app.routers import (
+        auth,
+        health,
+        live,
+        mapping,
+        modules,
+        sessions,
+        sharing,
+        subjects,
+        users,
+        viewer,
+    )
 
     app.include_router(health.router)
     app.include_router(auth.router)
@@ -168,6 +179,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.include_router(modules.router)
     app.include_router(subjects.router)
     app.include_router(sessions.router)
+    app.include_router(mapping.router)
     app.include_router(viewer.router)
     from app.routers import ui
     app.include_router(ui.router)

@@ -17,8 +17,8 @@ from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 __all__ = ["CREDENTIAL_KINDS", "SESSION_STATES", "Analysis", "Artifact", "AuditEvent", "Base",
-           "Credential", "Grant", "Job", "Module", "Session", "Subject", "User", "new_id",
-           "utcnow"]
+           "Credential", "Grant", "Job", "Module", "SensorPlacement", "Session", "Subject",
+           "User", "new_id", "utcnow"]
 
 SESSION_STATES = ("recording", "finalising", "analysing", "ready", "interrupted", "failed")
 JOB_STATES = ("queued", "running", "done", "failed")
@@ -147,8 +147,29 @@ class Analysis(Base):
     quality: Mapped[dict[str, Any]] = mapped_column(JSON)
     agreement: Mapped[dict[str, Any]] = mapped_column(JSON)
     notes: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    #: what could not be computed and why (``fusion.Analysis.withheld``: ``{"joint_angles":
+    #: reason}``); empty or None (analyses stored before it) when nothing was withheld
+    withheld: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    #: the recording's reference the agreement compares with: ``{"name": "Xsens",
+    #: "has_magnetometer": true}``, None when the recording has none
+    reference: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     session: Mapped[Session] = relationship(back_populates="analysis")
+
+
+class SensorPlacement(Base):
+    """Where an account last put one Xsens device: device id → segment (None: left out).
+
+    Written on every Xsens upload and re-mapping of the account, read to pre-fill the next
+    upload's selectors. Device ids and segments only, nothing of the patient, so the rows
+    outlive sessions and erasures; no foreign key to the account (like ``Session.owner``).
+    """
+
+    __tablename__ = "sensor_placements"
+    owner_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    device_id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    segment: Mapped[str | None] = mapped_column(String(16))
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
 class AuditEvent(Base):

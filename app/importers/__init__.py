@@ -6,7 +6,7 @@ Formats: raw captures and device recordings (:mod:`.capture_format`), gaitdash C
 through :mod:`.registry`. Every bad file raises :class:`ImportFormatError`.
 """
 
-from app.importers.errors import ImportFormatError
+from app.importers.errors import ImportFormatError, MappingError
 from app.importers.xsens import (
     CounterGap,
     XsensExport,
@@ -19,6 +19,7 @@ from app.importers.xsens import (
 __all__ = [
     "CounterGap",
     "ImportFormatError",
+    "MappingError",
     "XsensExport",
     "find_trial_files",
     "load_xsens_recording",

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ImportFormatError", "to_jsonable"]
+__all__ = ["ImportFormatError", "MappingError", "to_jsonable"]
 
 
 class ImportFormatError(ValueError):
@@ -53,8 +53,14 @@ class ImportFormatError(ValueError):
 
     def renamed(self, name: str) -> ImportFormatError:
         """The same error naming ``name`` instead of a temporary path."""
-        return ImportFormatError(self.reason, path=name, line=self.line, column=self.column,
-                                 column_number=self.column_number)
+        return type(self)(self.reason, path=name, line=self.line, column=self.column,
+                          column_number=self.column_number)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # uploads are imported in a process pool: rebuilt from the parts, not from the
+        # formatted message (which would be prefixed a second time, "<text>: file: …")
+        return (_rebuild, (type(self), self.reason, self.path, self.line, self.column,
+                           self.column_number))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able detail for an API error body (absent fields omitted)."""
@@ -64,6 +70,16 @@ class ImportFormatError(ValueError):
             if value is not None:
                 out[key] = value
         return out
+
+
+class MappingError(ImportFormatError):
+    """The sensor → segment mapping is wrong (an unknown segment, two sensors on one segment,
+    no sensor left): the user's choice, not the file, so the server answers 400, not 422."""
+
+
+def _rebuild(cls: type[ImportFormatError], reason: str, path: str | None, line: int | None,
+             column: str | None, column_number: int | None) -> ImportFormatError:
+    return cls(reason, path=path, line=line, column=column, column_number=column_number)
 
 
 def to_jsonable(obj: Any) -> Any:

@@ -655,9 +655,12 @@ def load_xsens_recording(files: Mapping[str, str | Path], *, rate_hz: float | No
     first = max(int(c[0]) for c in counters.values())
     last = min(int(c[-1]) for c in counters.values())
     if last < first:
+        spans = "; ".join(f"{exports[seg].path.name} {int(c[0])}..{int(c[-1])}"
+                          for seg, c in counters.items())
         raise ImportFormatError(f"PacketCounter ranges do not overlap (common span would be "
-                                f"{first}..{last})", path=next(iter(exports.values())).path,
-                                column="PacketCounter")
+                                f"{first}..{last}; {spans}): these files are not of one "
+                                "recording — leave out the others",
+                                path=next(iter(exports.values())).path, column="PacketCounter")
     grid = np.arange(first, last + 1, dtype=np.int64)
     time_s = (grid - first) / rate
     out: dict[str, ModuleSignals] = {}

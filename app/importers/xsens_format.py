@@ -5,7 +5,9 @@ Why an adapter: :func:`app.importers.xsens.load_xsens_recording` already aligns 
 on PacketCounter; an upload adds what it lacks — the files arrive under temporary names, and
 which sensor sat on which segment comes from ``myIMUMappings.xml`` (OpenSense's
 ``XsensDataReaderSettings``: device id → ``pelvis_imu``, ``femur_r_imu`` …) or from an explicit
-mapping (device id → segment, module id ``M1``…``M7`` or OpenSim name).
+mapping (device id → segment, module id ``M1``…``M7``, OpenSim name, or ``"ignore"``: leave
+that sensor's files out). The explicit mapping is checked first (:func:`check_mapping`): two
+sensors on one segment are a :class:`MappingError` before any file is read.
 
 A sensor's device id is the file name's ``_<8 hex digits>`` suffix (MT Manager's naming) or
 the header's ``DeviceId``. OpenSim names of bodies the suit does not have (``torso_imu``) are
@@ -25,13 +27,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Final
 
-from app.importers.errors import ImportFormatError, to_jsonable
+from app.importers.errors import ImportFormatError, MappingError, to_jsonable
 from app.importers.limits import MAX_XSENS_FILES
 from app.importers.xsens import load_xsens_recording, read_opensense_mappings
 from fusion.conventions import MODULE_SEGMENTS, SEGMENT_MODULES, SEGMENTS
 from fusion.recording import Recording
 
-__all__ = ["OPENSIM_SEGMENTS", "import_xsens_upload", "resolve_segment"]
+__all__ = ["IGNORE", "OPENSIM_SEGMENTS", "check_mapping", "import_xsens_upload",
+           "resolve_segment"]
 
 #: OpenSense model frame names → the suit's segments.
 OPENSIM_SEGMENTS: Final[dict[str, str]] = {
@@ -43,6 +46,8 @@ OPENSIM_SEGMENTS: Final[dict[str, str]] = {
     "tibia_r_imu": "right_shank",
     "calcn_r_imu": "right_foot",
 }
+#: the mapping target that leaves a sensor's files out of the recording
+IGNORE: Final = "ignore"
 _DEVICE_SUFFIX = re.compile(r"_([0-9A-Fa-f]{8})$")
 _HEADER_DEVICE = re.compile(rb"^//\s*Device\s*ID\s*:\s*([0-9A-Fa-f]{8})", re.IGNORECASE | re.M)
 
@@ -82,6 +87,52 @@ def _safe_names(names: Sequence[str]) -> list[str]:
     return out
 
 
+def check_mapping(mapping: Mapping[str, str], *, label: str = "<mapping>"
+                  ) -> dict[str, str | None]:
+    """An explicit mapping (device id → segment, module id, OpenSim name or ``"ignore"``) as
+    device id → segment (None: left out).
+
+    Raises:
+        MappingError: not an object of strings, a target that is none of those, or two
+            devices on one segment — before any file is read, so nothing is stored.
+    """
+    if not (isinstance(mapping, Mapping) and all(isinstance(k, str) and isinstance(v, str)
+                                                 for k, v in mapping.items())):
+        raise MappingError("mapping must map device ids to segment names (strings)",
+                           path=label)
+    out: dict[str, str | None] = {}
+    for dev, target in mapping.items():
+        device = _norm_device(dev)
+        if not device:
+            raise MappingError("mapping: an empty device id", path=label)
+        if target.strip().lower() == IGNORE:
+            out[device] = None
+            continue
+        seg = resolve_segment(target)
+        if seg is None:
+            raise MappingError(f"mapping: {device} → {target!r} is not a segment, module id or "
+                               f"OpenSim frame name ({', '.join(SEGMENTS)}, or {IGNORE!r} to "
+                               "leave the sensor out)", path=label)
+        out[device] = seg
+    _refuse_shared_segments({d: (s, "mapping") for d, s in out.items() if s is not None},
+                            label)
+    return out
+
+
+def _refuse_shared_segments(placed: Mapping[str, tuple[str, str]], label: str) -> None:
+    """MappingError naming every segment that two or more devices were put on."""
+    by_segment: dict[str, list[str]] = {}
+    for dev, (seg, origin) in placed.items():
+        by_segment.setdefault(seg, []).append(f"{dev} ({origin})" if origin != "mapping"
+                                              else dev)
+    shared = [f"{seg.replace('_', ' ')}: {' and '.join(devs)}"
+              for seg, devs in by_segment.items() if len(devs) > 1]
+    if shared:
+        raise MappingError("two sensors on one segment — " + "; ".join(shared)
+                           + ": each segment takes one sensor (leave the others out)",
+                           path=label)
+
+
 def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
                         mapping: Mapping[str, str] | None = None, *,
                         segment: str | None = None, rate_hz: float | None = None,
@@ -91,14 +142,20 @@ def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
     Args:
         paths: the uploaded files on disk (any names).
         names: their original file names, in the same order.
-        mapping: device id → segment / module id / OpenSim name; overrides the XML's entries.
+        mapping: device id → segment / module id / OpenSim name, or ``"ignore"`` to leave
+            that sensor's files out; overrides the XML's entries.
         segment: for a single export without any mapping, the segment it was worn on.
         rate_hz: for exports whose header does not state the rate (MT Manager 2019+).
         earth_frame: as :func:`app.importers.xsens.read_xsens`.
 
+    The import report lists ``sensors`` (segment → device id, file, module), ``ignored``
+    (file, device id and why) and ``mapping`` (every device with a file → its segment or
+    ``"ignore"``: what a later upload of the same sensors is offered).
+
     Raises:
-        ImportFormatError: a file fails to import (named by its upload name), no mapping, a
-            sensor without a file, two files for one sensor, two sensors on one segment.
+        MappingError: an unknown target, two sensors on one segment, nothing left to import.
+        ImportFormatError: a file fails to import (named by its upload name), no mapping at
+            all, a sensor without a device id, two files for one sensor.
     """
     if len(paths) != len(names):
         raise ValueError("paths and names differ in length")
@@ -107,10 +164,7 @@ def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
         raise ImportFormatError("no files", path=label)
     if len(paths) > MAX_XSENS_FILES:
         raise ImportFormatError(f"{len(paths)} files, more than {MAX_XSENS_FILES}", path=label)
-    if mapping is not None and not (isinstance(mapping, Mapping) and all(
-            isinstance(k, str) and isinstance(v, str) for k, v in mapping.items())):
-        raise ImportFormatError("mapping must map device ids to segment names (strings)",
-                                path=label)
+    explicit = check_mapping(mapping, label=label) if mapping is not None else {}
     if segment is not None and not isinstance(segment, str):
         raise ImportFormatError("segment must be a segment name", path=label)
     safe = _safe_names(names)
@@ -136,13 +190,18 @@ def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
         exports.setdefault(device, []).append((p, name))
     if not exports:
         raise ImportFormatError("no Xsens .txt exports among the files", path=label)
-    targets: dict[str, tuple[str, str]] = {}  # device → (target, where it came from)
+    # device → (segment or None, where it came from, the target as given)
+    targets: dict[str, tuple[str | None, str, str]] = {}
     for dev, target in xml_mapping.items():
-        targets[dev] = (target, "xml")
-    for dev, target in (mapping or {}).items():
-        targets[_norm_device(dev)] = (target, "argument")
+        targets[dev] = (resolve_segment(target), "myIMUMappings.xml", target)
+    for dev, seg in explicit.items():
+        targets[dev] = (seg, "mapping", seg or IGNORE)
     if segment is not None and not targets and len(exports) == 1:
-        targets[next(iter(exports))] = (segment, "argument")
+        seg = resolve_segment(segment)
+        if seg is None:
+            raise MappingError(f"segment {segment!r} is not a segment, module id or OpenSim "
+                               f"frame name ({', '.join(SEGMENTS)})", path=label)
+        targets[next(iter(exports))] = (seg, "mapping", segment)
     if not targets:
         raise ImportFormatError("no sensor → segment mapping: upload myIMUMappings.xml "
                                 "(OpenSense) with the .txt files, or give a mapping from device "
@@ -151,34 +210,37 @@ def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
     files: dict[str, Path] = {}
     display: dict[str, str] = {}
     devices: dict[str, str] = {}
-    for dev, (target, origin) in targets.items():
-        seg = resolve_segment(target)
-        if seg is None:
-            if origin == "argument":
-                raise ImportFormatError(f"mapping: {dev} → {target!r} is not a segment, "
-                                        f"module id or OpenSim frame name ({', '.join(SEGMENTS)})",
-                                        path=label)
-            warnings.append(f"sensor {dev} ({target}) is not on a segment of the suit: skipped")
-            continue
+    ignored: list[dict[str, str]] = []
+    placed: dict[str, tuple[str, str]] = {}
+    for dev, (seg, origin, target) in targets.items():
         candidates = exports.get(dev, [])
         if len(candidates) > 1 and prefix:
             candidates = [c for c in candidates if c[1].startswith(prefix + "_")] or candidates
+        if seg is None:
+            why = "left out" if origin == "mapping" else \
+                f"{target} in {origin}: not a segment of the suit"
+            if origin != "mapping":
+                warnings.append(f"sensor {dev} ({target}) is not on a segment of the suit: "
+                                "skipped")
+            ignored += [{"file": n, "device_id": dev, "reason": why} for _, n in candidates]
+            continue
         if not candidates:
             warnings.append(f"sensor {dev} ({target}) has no file among the upload: skipped")
             continue
         if len(candidates) > 1:
             raise ImportFormatError(f"two files for sensor {dev}: "
                                     f"{', '.join(c[1] for c in candidates)}", path=label)
-        if seg in files:
-            raise ImportFormatError(f"two sensors on {seg}: {devices[seg]} and {dev}",
-                                    path=label)
+        placed[dev] = (seg, origin)
         files[seg], display[seg] = candidates[0]
         devices[seg] = dev
+    _refuse_shared_segments(placed, label)
     unmapped = sorted(n for dev, lst in exports.items() if dev not in targets for _, n in lst)
     if unmapped:
         warnings.append(f"files of unmapped sensors ignored: {', '.join(unmapped)}")
+        ignored += [{"file": n, "device_id": dev, "reason": "no segment given"}
+                    for dev, lst in exports.items() if dev not in targets for _, n in lst]
     if not files:
-        raise ImportFormatError("no uploaded sensor maps to a segment of the suit", path=label)
+        raise MappingError("no uploaded sensor maps to a segment of the suit", path=label)
 
     with tempfile.TemporaryDirectory(prefix="gaitdash-xsens-") as tmp:
         staged: dict[str, Path] = {}
@@ -200,12 +262,16 @@ def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
             raise ImportFormatError(str(exc), path=label) from exc
     for seg, m in rec.metadata.get("modules", {}).items():
         warnings.extend(f"{display[seg]}: {note}" for note in m.get("notes", ()))
+    applied = {dev: IGNORE for dev in exports}
+    applied.update({dev: seg for seg, dev in devices.items()})
     report = to_jsonable({
         "files": [display[s] for s in files],
         "format": "xsens",
         "sensors": {s: {"device_id": devices[s], "file": display[s], "module":
                         SEGMENT_MODULES[s]} for s in files},
-        "mapping_source": "xml+argument" if xml_mapping and mapping else
+        "ignored": sorted(ignored, key=lambda x: x["file"]),
+        "mapping": dict(sorted(applied.items())),
+        "mapping_source": "xml+argument" if xml_mapping and explicit else
         ("xml" if xml_mapping else "argument"),
         "trial_prefix": prefix or None,
         "samples": rec.metadata.get("samples"),
@@ -214,4 +280,3 @@ def import_xsens_upload(paths: Sequence[str | Path], names: Sequence[str],
         "warnings": warnings,
     })
     return dataclasses.replace(rec, metadata={**rec.metadata, "import_report": report})
-

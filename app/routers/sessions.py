@@ -24,8 +24,15 @@ from app.audit import VIEW_COALESCE_S, record
 from app.auth import Clinician, CurrentPrincipal, Principal
 from app.credentials import revoke_where
 from app.errors import ApiError, ErrorBody
-from app.importers import ImportFormatError
-from app.ingest import import_error_detail, run_import, store_recording, store_session
+from app.importers import ImportFormatError, MappingError
+from app.importers.xsens_format import check_mapping
+from app.ingest import (
+    RAW_SET_NAME,
+    import_error_detail,
+    run_import,
+    store_recording,
+    store_session,
+)
 from app.main import AppState, state_of
 from app.models import Artifact, Job, Session, Subject, User, check_subject_code
 from app.revocation import cut
@@ -52,8 +59,10 @@ UPLOAD_SCHEMA = {
                 "xbee_mode": {"type": "string", "enum": ["at", "api1", "api2"]},
                 "subject_code": {"type": "string"},
                 "mapping": {"type": "string", "description": "JSON object, Xsens device id → "
-                            "segment (pelvis, left_thigh, …), when no myIMUMappings.xml is "
-                            "uploaded"},
+                            "segment (pelvis, left_thigh, …), module id (M1…M7), OpenSim name "
+                            "(pelvis_imu, …) or \"ignore\" (leave that sensor's files out); "
+                            "overrides a myIMUMappings.xml's entries. Two sensors on one "
+                            "segment: 400 bad_mapping, nothing stored"},
                 "notes": {"type": "string"},
             }}}},
     }
@@ -86,6 +95,14 @@ class SessionOut(BaseModel):
     import_report: dict[str, Any] | None = None
     calibrated_modules: list[str] | None = None
     timeline: dict[str, Any] | None = None
+    withheld: dict[str, str] | None = Field(default=None, description="what the analysis "
+                                            "could not compute and why, e.g. {\"joint_angles\":"
+                                            " \"no pelvis module: …\"}; {} when nothing was")
+    reference: dict[str, Any] | None = Field(default=None, description="the recording's "
+                                             "reference: {\"name\": \"Xsens\", "
+                                             "\"has_magnetometer\": true}; null: none")
+    remappable: bool | None = Field(default=None, description="an Xsens session whose "
+                                    "upload was kept: PUT …/mapping re-imports it")
 
 
 class MarkerIn(BaseModel):
@@ -118,6 +135,10 @@ def _out(sess: Session, *, detail: bool = False, names: bool = True) -> SessionO
         import_report={k: v for k, v in (sess.import_report or {}).items() if k != "strides"}
         if detail else None,
         calibrated_modules=sorted(sess.calibration_used or {}) if detail else None,
+        withheld=dict(sess.analysis.withheld or {}) if sess.analysis else None,
+        reference=sess.analysis.reference if detail and sess.analysis else None,
+        remappable=sess.source_format == "xsens" and any(
+            a.kind == "upload" for a in sess.artifacts) if detail else None,
     )
 
 
@@ -152,12 +173,19 @@ async def upload_session(request: Request, st: State, who: Clinician,
         result = await asyncio.get_running_loop().run_in_executor(
             st.import_pool, run_import, [str(f.path) for f in form.files],
             [f.filename for f in form.files], fmt, options, mapping)
-        raw = form.files[0].path if len(form.files) == 1 else None
+        single = len(form.files) == 1
         session_id = await asyncio.to_thread(
             store_session, st, result.recording, owner=who.id, source_format=result.format,
             source_filename=", ".join(f.filename for f in form.files),
             subject_code=subject_code,
-            notes=form.fields.get("notes", ""), report=result.report, raw_upload=raw)
+            notes=form.fields.get("notes", ""), report=result.report,
+            raw_upload=form.files[0].path if single else None,
+            raw_files=None if single else [(f.path, f.filename) for f in form.files])
+        if result.format == "xsens":
+            await asyncio.to_thread(remember_placements, st, who.id, result.report)
+    except MappingError as e:
+        raise ApiError(400, "bad_mapping", f"mapping: {e.reason}",
+                       import_error_detail(e)) from e
     except ImportFormatError as e:
         raise ApiError(422, "bad_file", str(e), import_error_detail(e)) from e
     finally:
@@ -181,7 +209,26 @@ def _mapping(text: str | None) -> dict[str, str] | None:
     if not isinstance(value, dict) or not all(isinstance(k, str) and isinstance(v, str)
                                               for k, v in value.items()):
         raise ApiError(400, "bad_mapping", "mapping must be a JSON object of strings")
+    return checked_mapping(value)
+
+
+def checked_mapping(value: dict[str, str]) -> dict[str, str]:
+    """``value`` if it is a mapping the importer accepts (known targets, one sensor per
+    segment), else 400 ``bad_mapping`` — before any file is read or anything stored."""
+    try:
+        check_mapping(value, label="mapping")
+    except MappingError as e:
+        raise ApiError(400, "bad_mapping", f"mapping: {e.reason}") from e
     return value
+
+
+def remember_placements(st: AppState, owner: str, report: dict[str, Any]) -> None:
+    """The account's placements after an Xsens import: every device with a file."""
+    from app.placements import remember
+
+    applied = report.get("mapping") or {}
+    remember(st.db, owner, {dev: None if seg == "ignore" else seg
+                            for dev, seg in applied.items()})
 
 
 @router.get("/csv-template", responses=ERRORS, response_class=PlainTextResponse)
@@ -426,7 +473,9 @@ def export_raw(session_id: str, request: Request, st: State, who: CurrentPrincip
         if art is None:
             raise ApiError(404, "no_raw", "this session has no raw upload")
         path = st.store.path(art.relpath)
-        name = sess.source_filename or path.name
+        # several files were kept as one zip: named as what it is, not as the file list
+        name = f"{session_id}-upload.zip" if path.name == RAW_SET_NAME \
+            else sess.source_filename or path.name
     record(st, who, "export", session_id, request, kind="raw")  # the name is the upload's
     return FileResponse(path, filename=name)
 
