@@ -16,7 +16,7 @@ from typing import Any
 
 import httpx
 import pytest
-from _server import ServerProcess, wait_ready
+from _server import ServerProcess, synthetic_capture, wait_ready
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 NEURA = sorted((SHARED / "neura-walk" / "imu").glob("S02-Trial-Walk-1-000_*.txt"))
@@ -189,7 +189,8 @@ def test_remapping_reimports_and_reanalyses_the_same_session(
     assert log.count(" remap ") == 2 and "sensors=6" in log and "sensors=7" in log
 
 
-def test_a_session_of_another_format_has_no_mapping(srv: ServerProcess) -> None:
+def test_a_session_of_another_format_has_no_mapping_and_names_its_reference(
+        srv: ServerProcess) -> None:
     csv = (b"time_s,M1_gyr_x_rad_s,M1_gyr_y_rad_s,M1_gyr_z_rad_s,M1_acc_x_m_s2,"
            b"M1_acc_y_m_s2,M1_acc_z_m_s2\n"
            + b"".join(f"{k / 100},0,0,0,0,0,9.81\n".encode() for k in range(400)))
@@ -197,9 +198,17 @@ def test_a_session_of_another_format_has_no_mapping(srv: ServerProcess) -> None:
         r = c.post("/api/sessions", files=[("file", ("pelvis.csv", io.BytesIO(csv)))])
         assert r.status_code == 202, r.text
         sid = r.json()["id"]
-        wait_ready(c, sid)
+        detail = wait_ready(c, sid)
+        assert detail["state"] == "ready", detail
+        assert detail["reference"] is None and detail["remappable"] is False
         r = c.put(f"/api/sessions/{sid}/mapping", json={"mapping": {"00B40B91": "pelvis"}})
         assert r.status_code == 409 and r.json()["error"]["code"] == "not_xsens"
+        r = c.post("/api/sessions", files=[("file", ("walk.cap", io.BytesIO(
+            synthetic_capture(5))))])
+        assert r.status_code == 202, r.text
+        detail = wait_ready(c, r.json()["id"])
+        assert detail["reference"] == {"name": "DMP", "has_magnetometer": False}
+        assert detail["withheld"] == {} and detail["import_report"]["warnings"] == []
 
 
 def test_the_migrations_build_the_models_schema(tmp_path: Path) -> None:
@@ -213,3 +222,29 @@ def test_the_migrations_build_the_models_schema(tmp_path: Path) -> None:
     migrate(url)
     with make_engine(url).connect() as conn:
         assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
+
+
+def test_an_xml_mapped_sensor_can_be_left_out_and_is_listed_with_why(tmp_path: Path) -> None:
+    from app.importers.registry import import_xsens_files
+
+    paths = sorted(OPENSENSE.iterdir())
+    res = import_xsens_files(paths, [p.name for p in paths], {"00B421E6": "ignore"})
+    rep = res.report
+    assert "left_foot" not in rep["sensors"] and len(rep["sensors"]) == 6
+    why = {x["device_id"]: x["reason"] for x in rep["ignored"]}
+    assert why == {"00B421E6": "left out",
+                   "00B42268": "torso_imu in myIMUMappings.xml: not a segment of the suit"}
+    assert rep["mapping"]["00B421E6"] == "ignore" and rep["mapping"]["00B42279"] == "pelvis"
+
+
+def test_import_errors_cross_the_import_process_unchanged() -> None:
+    import pickle
+
+    from app.importers import ImportFormatError, MappingError
+
+    for err in (ImportFormatError("non-numeric cell 'x'", path="walk.csv", line=3,
+                                  column="Acc_X"),
+                MappingError("two sensors on one segment", path="a.txt, b.txt")):
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err) and str(back) == str(err)  # no "<text>: " prefix
+        assert (back.file, back.line, back.column) == (err.file, err.line, err.column)

@@ -41,6 +41,7 @@ BODIES: dict[tuple[str, str], Any] = {
     ("POST", "/api/users"): {"username": "mallory"},
     ("POST", "/api/live/calibration"): {"module": "M1"},
     ("PUT", "/api/modules/{module_code}/calibration"): {},
+    ("PUT", "/api/sessions/{session_id}/mapping"): {"mapping": {"00B40B91": "pelvis"}},
 }
 #: what a review link for another session may still do: ask who it is, and leave
 REVIEWER_OPEN = {("GET", "/api/auth/me"): 200, ("POST", "/api/auth/logout"): 204}

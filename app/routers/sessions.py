@@ -136,10 +136,19 @@ def _out(sess: Session, *, detail: bool = False, names: bool = True) -> SessionO
         if detail else None,
         calibrated_modules=sorted(sess.calibration_used or {}) if detail else None,
         withheld=dict(sess.analysis.withheld or {}) if sess.analysis else None,
-        reference=sess.analysis.reference if detail and sess.analysis else None,
+        reference=_reference(sess.analysis) if detail and sess.analysis else None,
         remappable=sess.source_format == "xsens" and any(
             a.kind == "upload" for a in sess.artifacts) if detail else None,
     )
+
+
+def _reference(a: Any) -> dict[str, Any] | None:
+    """The analysis' reference; one stored before references were named, that has
+    agreement figures, had one whose name was not kept (``name`` null)."""
+    if a.reference is not None:
+        return dict(a.reference)
+    had = bool((a.agreement or {}).get("segments"))
+    return {"name": None, "has_magnetometer": None} if had else None
 
 
 def upload_slot(st: State, who: Clinician) -> Iterator[None]:

@@ -5,7 +5,7 @@
 import { getJSON } from "./api.js";
 import { h } from "./dom.js";
 import { SEGMENTS, AXES, AXIS_LABEL, JOINTS, JOINT_KINDS, COLUMN_LABEL, label, sideOf,
-  columnsOf, kindOf } from "./conventions.js";
+  columnsOf, kindOf, referenceName } from "./conventions.js";
 import { purge, isDrawn } from "./plots.js";
 import { drawBA, BA_HEIGHT } from "./ba_plot.js";
 import { renderTable, focusTable } from "./rmse_table.js";
@@ -17,6 +17,7 @@ const ANGLE_HEADS = ["flexion / dorsiflexion", "adduction / inversion", "interna
 
 export function agreementTab(ctx) {
   const { id, session } = ctx;
+  const refName = referenceName(session.reference);
   const status = h("p", { class: "muted small", role: "status" }, "Loading agreement…");
   const table = h("table", { id: "rmse-table", class: "data-table compact rmse" });
   const views = {
@@ -37,9 +38,11 @@ export function agreementTab(ctx) {
         h("h2", {}, "Bland–Altman: algorithm − reference (deg)"),
         h("div", { class: "subtabs", role: "tablist", "aria-label": "Agreement of" }, viewButtons),
         kindBar),
-      h("p", { class: "muted small" }, "x: mean of the two, y: difference. Solid line: bias; "
-        + "dashed: 95 % limits of agreement; shaded: their 95 % confidence intervals. "
-        + "Reference: the on-chip DMP through the same alignment."),
+      h("p", { class: "muted small", id: "agreement-reference" }, "x: mean of the two, y: "
+        + "difference. Solid line: bias; dashed: 95 % limits of agreement; shaded: their 95 % "
+        + "confidence intervals. "
+        + (refName ? `Reference: the ${refName} through the same alignment.`
+          : "This recording has no reference: there is nothing to compare with.")),
       status, views.segments.el, views.joints.el),
     h("section", { class: "rmse-section" }, h("h2", {}, "RMSE and limits of agreement"), table));
 

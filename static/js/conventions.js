@@ -3,9 +3,19 @@
 
 // Exactly the colours the lead's 3D scene uses, so plot and model read as one picture.
 export const COLOURS = { left: "#2b6cb0", right: "#c53030", pelvis: "#4a5568" };
-// The DMP reference: amber, dashed — apart from the blue, red and grey of the estimate by hue
-// and lightness (a near-black reference vanished against the pelvis grey) and by dash.
+// The recording's reference (the suit's DMP, a vendor filter …): amber, dashed — apart from
+// the blue, red and grey of the estimate by hue and lightness (a near-black reference vanished
+// against the pelvis grey) and by dash.
 export const REFERENCE_COLOUR = "#d69e2e";
+// SensorConfig.reference_name → the words the page uses; any other name is shown as it is
+const REFERENCE_WORDS = { DMP: "on-chip DMP", Xsens: "Xsens filter", truth: "ground truth" };
+
+/** The session's reference ({name, has_magnetometer} or null) named for the page:
+ * "Xsens filter", "on-chip DMP" …; null when the recording has none. */
+export function referenceName(ref) {
+  if (!ref) return null;
+  return REFERENCE_WORDS[ref.name] || ref.name || "reference";
+}
 
 export const SEGMENTS = ["pelvis", "left_thigh", "left_shank", "left_foot",
   "right_thigh", "right_shank", "right_foot"];

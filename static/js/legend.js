@@ -1,10 +1,12 @@
 // The collapsible legend: per joint and side, the unit and which direction is positive.
 // Conventions come from fusion/conventions.py: same sign on both sides (ISB JCS).
 import { h } from "./dom.js";
-import { JOINTS, COLOURS, columnsOf, COLUMN_LABEL, COLUMN_NEGATIVE, label, sideOf }
-  from "./conventions.js";
+import { JOINTS, COLOURS, columnsOf, COLUMN_LABEL, COLUMN_NEGATIVE, label, sideOf,
+  referenceName } from "./conventions.js";
 
-export function legend() {
+/** `reference`: the session's ({name, …} or null: the recording has none). */
+export function legend(reference = null) {
+  const ref = referenceName(reference);
   const rows = JOINTS.map((j) => h("tr", { class: `side-${sideOf(j)}` },
     h("th", { scope: "row" }, h("span", { class: "swatch", style: { background: COLOURS[sideOf(j)] } }),
       label(j)),
@@ -26,6 +28,7 @@ export function legend() {
       h("p", {}, "Line styles: solid = flexion / dorsiflexion, dashed = adduction / inversion, "
         + "dotted = internal rotation. Segment Euler angles (paper Eq. 10): x roll, y pitch, "
         + "z yaw of each module in the body panel frame (X anterior, Y left, Z up)."),
-      h("p", {}, "Segments tab: solid = algorithm (double-stage fusion), amber dashed = DMP "
-        + "reference. Grey bands: still periods. Purple dotted lines: event markers.")));
+      h("p", {}, "Segments tab: solid = algorithm (double-stage fusion), "
+        + (ref ? `amber dashed = the ${ref} (reference). ` : "no reference in this recording. ")
+        + "Grey bands: still periods. Purple dotted lines: event markers.")));
 }

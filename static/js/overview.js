@@ -2,7 +2,7 @@
 // knee / ankle, columns Left / Right) and the numeric value of every joint angle at the cursor.
 import { h } from "./dom.js";
 import { JOINT_KINDS, JOINTS, COLUMN_LABEL, COLUMN_DASH, HINGE_COLOUR, colourOf, columnsOf, label, sideOf, fmt,
-  jointAngles, jointTitle } from "./conventions.js";
+  jointAngles, jointTitle, referenceName } from "./conventions.js";
 import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, valueAt, purge, isDrawn, timeShapes }
   from "./plots.js";
 import { Viewer, viewerToggles } from "./viewer.js";
@@ -50,7 +50,7 @@ export function overviewTab(ctx) {
   const el = h("div", { class: "tab-panel overview" },
     h("section", { class: "overview-left" },
       viewerBox,
-      viewerToggles(viewer),
+      viewerToggles(viewer, referenceName(ctx.session.reference)),
       h("p", { class: "caption" }, "The model walks in place: the pelvis stays at the origin, "
         + "so the legs' motion is easy to compare. Left blue, right red, pelvis grey."),
       readout),

@@ -1,8 +1,9 @@
 // Segments: the paper's Fig. 4 — 7 segments × (x roll, y pitch, z yaw), the double-stage
-// estimate against the reference (DMP) on one shared, linked time axis.
+// estimate against the recording's reference (the DMP, a vendor filter …, named by its name)
+// on one shared, linked time axis.
 import { h } from "./dom.js";
-import { SEGMENTS, AXES, AXIS_LABEL, MODULE_OF, colourOf, label, sideOf, REFERENCE_COLOUR }
-  from "./conventions.js";
+import { SEGMENTS, AXES, AXIS_LABEL, MODULE_OF, colourOf, label, sideOf, REFERENCE_COLOUR,
+  referenceName } from "./conventions.js";
 import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, purge, isDrawn, timeShapes }
   from "./plots.js";
 import { SeriesSource } from "./series.js";
@@ -13,6 +14,7 @@ export function segmentsTab(ctx) {
   const { id, pb, session } = ctx;
   const euler = new SeriesSource(id, "euler");
   const reference = new SeriesSource(id, "reference_euler");
+  const refName = referenceName(session.reference);
   const plots = [];
   const note = h("p", { class: "muted small", id: "reference-note" });
   const cells = [h("div", {}), ...AXES.map((a) => h("div", { class: "col-head" }, `${AXIS_LABEL[a]} (deg)`))];
@@ -29,7 +31,8 @@ export function segmentsTab(ctx) {
   }
   const el = h("div", { class: "tab-panel segments" },
     h("p", { class: "line-key" }, h("span", { class: "key solid" }), "algorithm (double-stage fusion) ",
-      h("span", { class: "key dash ref" }), "DMP reference (on-chip) ",
+      h("span", { class: "key dash ref" }), h("span", { id: "reference-key" },
+        refName ? `${refName} (reference) ` : "no reference in this recording "),
       h("span", { class: "key still" }), "still period", note),
     h("div", { class: "euler-grid" }, cells));
 
@@ -54,7 +57,7 @@ export function segmentsTab(ctx) {
       const { segment, axis } = p.dataset;
       const traces = [
         ...seriesTraces(ref && ref.series[segment], [axis], { colour: REFERENCE_COLOUR,
-          dashes: ["dash"], names: ["DMP reference"], width: 1.5 }),
+          dashes: ["dash"], names: [refName || "reference"], width: 1.5 }),
         ...seriesTraces(est && est.series[segment], [axis], { colour: colourOf(segment),
           names: ["algorithm"], width: 1.8 }),
       ];

@@ -13,6 +13,9 @@ import { exportTab } from "./export_tab.js";
 import { shareTab } from "./share.js";
 import { mountLive } from "./live.js";
 import { current } from "./principal.js";
+import { importPanel } from "./import_panel.js";
+import { stateBadge, withheldOf } from "./sessions.js";
+import { referenceName } from "./conventions.js";
 
 // [key, text, hint, who sees it]: a reviewer exports nothing; only the owner shares
 const TABS = [
@@ -39,6 +42,16 @@ export function mountSessionView(root, id, tabName = "overview") {
   const box = h("div", { class: "session-view" }, h("p", { class: "pad muted" }, "Loading session…"));
   root.append(box);
 
+  // a changed mapping re-analyses this session: start over from its detail
+  function reload() {
+    for (const fn of cleanup) { try { fn(); } catch (e) { console.warn(e); } }
+    cleanup = [];
+    clearTimeout(timer);
+    clear(box).append(h("p", { class: "pad muted" }, "Mapping changed: analysing again…"));
+    load();
+  }
+  const actions = { onRemapped: reload };
+
   async function load() {
     let s;
     try { s = await getJSON(`/api/sessions/${id}`); } catch (e) {
@@ -50,7 +63,7 @@ export function mountSessionView(root, id, tabName = "overview") {
     if (!alive) return;
     if (s.state === "recording" && await watchLive(s)) return;
     if (s.state !== "ready") {
-      clear(box).append(header(s, rightsOn(s)), h("p", { class: "pad", id: "session-wait", role: "status" },
+      clear(box).append(header(s, rightsOn(s), actions), h("p", { class: "pad", id: "session-wait", role: "status" },
         TERMINAL_STATES.has(s.state) ? `This session is ${s.state}: ${s.error || "no analysis"}.`
           : `Analysing — ${s.job ? s.job.stage : s.state} ${Math.round(100 * jobFraction(s.job))} %`));
       if (!TERMINAL_STATES.has(s.state)) timer = setTimeout(load, 1000);
@@ -105,9 +118,9 @@ export function mountSessionView(root, id, tabName = "overview") {
     const unsub = pb.subscribe((t, playing) => {
       for (const tab of Object.values(tabs)) tab.onTime(t, playing, tab === tabs[active]);
     });
-    clear(box).append(header(s, rights),
+    clear(box).append(header(s, rights, actions),
       h("nav", { class: "tabs", "aria-label": "Session views" },
-        h("div", { role: "tablist", class: "tablist" }, buttons), legend()),
+        h("div", { role: "tablist", class: "tablist" }, buttons), legend(s.reference)),
       h("div", { class: "tab-panels" }, Object.entries(tabs).map(([k, tab]) => {
         tab.el.id = `panel-${k}`; tab.el.setAttribute("role", "tabpanel"); tab.el.hidden = true;
         return tab.el;
@@ -124,7 +137,7 @@ export function mountSessionView(root, id, tabName = "overview") {
     let st;
     try { st = await getJSON("/api/live/status"); } catch { return false; }
     if (!alive || !st.active || st.session_id !== id) return false;
-    clear(box).append(header(s, rightsOn(s)));
+    clear(box).append(header(s, rightsOn(s), actions));
     const area = h("div", { class: "session-live" });
     box.append(area);
     const stop = mountLive(area, { watch: id, operable: rightsOn(s).owner, onEnd: () => {
@@ -146,10 +159,16 @@ export function mountSessionView(root, id, tabName = "overview") {
   };
 }
 
-function header(s, rights) {
+function header(s, rights, actions = {}) {
   const missing = ["M1", "M2", "M3", "M4", "M5", "M6", "M7"]
     .filter((m) => s.calibrated_modules && !s.calibrated_modules.includes(m));
-  const notes = (s.notes_analysis || []).map((n) => (typeof n === "string" ? n : JSON.stringify(n)));
+  const withheld = withheldOf(s);
+  const reasons = new Set(Object.values(s.withheld || {}));
+  const notes = (s.notes_analysis || []).map((n) => (typeof n === "string" ? n : JSON.stringify(n)))
+    .filter((n) => !reasons.has(n));  // the withheld reasons have their own line
+  const ref = s.state === "ready" ? h("span", { id: "reference-name", title: "what the agreement "
+    + "and the amber dashed lines compare with" }, s.reference
+    ? `reference: ${referenceName(s.reference)}` : "reference: none in this recording") : null;
   return h("section", { class: "session-header", "aria-label": "Session" },
     h("div", { class: "session-title" },
       h("h1", {}, s.subject_code || "No subject", h("span", { class: "muted" },
@@ -157,7 +176,7 @@ function header(s, rights) {
       h("div", { class: "session-meta" },
         h("span", { title: "source file" }, `file: ${s.source_filename || "—"}`),
         h("span", {}, `format: ${s.source_format}`), h("span", {}, `protocol: ${s.protocol}`),
-        h("span", { class: `badge state-${s.state}` }, s.state),
+        ref, stateBadge(s, { id: "session-state" }),
         !rights.reviewer && !rights.owner ? h("span", { class: "badge shared", id: "shared-badge",
           title: "a colleague shared this subject's sessions with you" },
           s.owner_name ? `shared with you by ${s.owner_name}` : "shared with you") : null)),
@@ -166,7 +185,10 @@ function header(s, rights) {
         title: missing.length ? `${missing.join(", ")}: no magnetometer calibration was used`
           : "every module had a calibration" },
       missing.length ? `⚠ uncalibrated: ${missing.join(", ")}` : "✓ calibrated: M1–M7") : null),
+    withheld ? h("p", { class: "notice withheld-note", id: "withheld-note", role: "note" },
+      h("strong", {}, `Ready, but ${withheld.what}: `), withheld.why) : null,
     notes.length || s.notes ? h("ul", { class: "analysis-notes", id: "analysis-notes" },
       s.notes ? h("li", { class: "muted" }, s.notes) : null,
-      notes.map((n) => h("li", {}, n))) : null);
+      notes.map((n) => h("li", {}, n))) : null,
+    importPanel(s, { owner: rights.owner, onRemapped: actions.onRemapped }));
 }

@@ -86,8 +86,27 @@ export function mountSessions(root) {
   return () => { alive = false; clearTimeout(timer); refreshSoon.cancel(); stopUpload(); };
 }
 
+/** What the analysis could not compute, in words ("no joint angles"), and why; null when
+ * nothing was withheld. */
+export function withheldOf(s) {
+  const w = s && s.state === "ready" && s.withheld;
+  const keys = w ? Object.keys(w) : [];
+  if (!keys.length) return null;
+  // the reasons name what they lack ("no pelvis module: the body frame … need it")
+  return { what: keys.map((k) => `no ${k.replace(/_/g, " ")}`).join(", "),
+    why: keys.map((k) => w[k]).join("; ") };
+}
+
+/** The state badge: "ready" is green only when everything was computed. */
+export function stateBadge(s, attrs = {}) {
+  const w = withheldOf(s);
+  if (!w) return h("span", { class: `badge state-${s.state}`, ...attrs }, s.state);
+  return h("span", { class: "badge state-withheld", title: w.why, "aria-label": `ready, ${w.what}: ${w.why}`,
+    ...attrs }, `ready · ${w.what}`);
+}
+
 export function stateCell(s) {
-  const badge = h("span", { class: `badge state-${s.state}` }, s.state);
+  const badge = stateBadge(s);
   if (TERMINAL_STATES.has(s.state) || !s.job) {
     return s.error ? [badge, " ", h("span", { class: "error-text" }, s.error)] : badge;
   }

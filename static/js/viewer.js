@@ -116,8 +116,9 @@ export class Viewer {
   }
 }
 
-/** Checkboxes for the scene's toggles, sent on the control socket. */
-export function viewerToggles(viewer) {
+/** Checkboxes for the scene's toggles, sent on the control socket; `refName`: the
+ * recording's reference by name ("Xsens filter", "on-chip DMP"), null if it has none. */
+export function viewerToggles(viewer, refName = null) {
   const boxes = {};
   const box = (name, text, on) => {
     const cb = h("input", { type: "checkbox", id: `toggle-${name}`, checked: on });
@@ -129,9 +130,11 @@ export function viewerToggles(viewer) {
   viewer.onInfo = (info) => {
     const ghost = boxes.ghost;
     ghost.disabled = info.ghost_available === false;
-    ghost.parentElement.title = ghost.disabled ? "this recording has no reference (DMP)" : "";
+    ghost.parentElement.title = ghost.disabled ? "this recording has no reference to show"
+      : `the ${refName || "reference"}'s orientations, translucent`;
   };
-  return h("div", { class: "viewer-toggles" }, box("ghost", "Reference ghost", false),
+  return h("div", { class: "viewer-toggles" }, box("ghost", refName ? `Reference ghost (${refName})`
+    : "Reference ghost", false),
     box("axes", "Sensor axes", false), box("trails", "Trajectories", false));
 }
 
