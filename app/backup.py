@@ -678,7 +678,7 @@ artifacts/<session id>/<file>
                       the files of each session: recording.gaitdash.zip (the imported
                       recording, a gaitdash session export that any gaitdash can import),
                       analysis.npz (the analysis arrays, NumPy), upload.* (the file as
-                      uploaded).
+                      uploaded) or upload-set.zip (the files of a set, e.g. Xsens exports).
 manifest.json         the SHA-256 of every other file in this archive.
 """
 

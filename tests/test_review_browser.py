@@ -10,6 +10,7 @@ helper are test_browser's (imported, not copied).
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -272,9 +273,10 @@ def test_a_review_link_to_the_running_capture_shows_it_live(browser: Browser, se
                 stopped = c.post("/api/live/stop")
                 assert stopped.status_code == 200, stopped.text
                 # the capture is over: the recorded session, analysed, in the same page (a
-                # short capture may lack the initial stand: the page then says so itself)
-                expect(rp.locator(".session-header .badge.state-ready")).to_be_visible(
-                    timeout=120_000)
+                # short capture may lack the initial stand: the page then says so itself,
+                # "ready · no joint angles")
+                expect(rp.locator(".session-header #session-state")).to_have_text(
+                    re.compile(r"^ready( · no joint angles)?$"), timeout=120_000)
                 expect(rp.locator("#live-watching")).to_have_count(0)
                 assert rp.locator(".tab").all_inner_texts() == [
                     "Overview", "Segments", "Agreement"]
