@@ -34,7 +34,7 @@ from app.ingest import (
     store_session,
 )
 from app.main import AppState, state_of
-from app.models import Artifact, Job, Session, Subject, User, check_subject_code
+from app.models import Analysis, Artifact, Job, Session, Subject, User, check_subject_code
 from app.revocation import cut
 from app.times import UtcTime, naive_utc
 from app.upload import read_multipart
@@ -119,7 +119,10 @@ def _owner_name(sess: Session) -> str | None:
     return owner.username if owner is not None else None
 
 
-def _out(sess: Session, *, detail: bool = False, names: bool = True) -> SessionOut:
+def _out(sess: Session, *, detail: bool = False, names: bool = True,
+         withheld: dict[str, dict[str, str] | None] | None = None) -> SessionOut:
+    """``withheld``: the list's analyses' withheld results by session id, read in one query
+    (the analysis rows themselves are large)."""
     job = _latest_job(sess)
     return SessionOut(
         id=sess.id, state=sess.state, owner=sess.owner,
@@ -135,7 +138,8 @@ def _out(sess: Session, *, detail: bool = False, names: bool = True) -> SessionO
         import_report={k: v for k, v in (sess.import_report or {}).items() if k != "strides"}
         if detail else None,
         calibrated_modules=sorted(sess.calibration_used or {}) if detail else None,
-        withheld=dict(sess.analysis.withheld or {}) if sess.analysis else None,
+        withheld=(withheld.get(sess.id) if withheld is not None
+                  else dict(sess.analysis.withheld or {}) if sess.analysis else None),
         reference=_reference(sess.analysis) if detail and sess.analysis else None,
         remappable=sess.source_format == "xsens" and any(
             a.kind == "upload" for a in sess.artifacts) if detail else None,
@@ -272,7 +276,12 @@ def list_sessions(st: State, who: Clinician,
             stmt = stmt.where(Session.recorded_at >= naive_utc(since))
         if until:
             stmt = stmt.where(Session.recorded_at < naive_utc(until))
-        return [_out(x) for x in s.scalars(stmt)]
+        found = list(s.scalars(stmt))
+        withheld: dict[str, dict[str, str] | None] = {
+            sid: dict(w or {}) for sid, w in s.execute(
+                select(Analysis.session_id, Analysis.withheld).where(
+                    Analysis.session_id.in_([x.id for x in found])))} if found else {}
+        return [_out(x, withheld=withheld) for x in found]
 
 
 
