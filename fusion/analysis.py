@@ -34,7 +34,7 @@ from fusion.chain import (
     segment_orientations,
     trajectory_points,
 )
-from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS, KNEE_CHAINS
+from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS, KNEE_CHAINS, SEGMENTS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
 from fusion.functional_axes import SegmentAxis, knee_hinge_axes, leg_axes
@@ -268,16 +268,19 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     align_windows: dict[str, tuple[int, int]] = {}
     align_moving: np.ndarray | None = None
     chain_quats = quats
+    root = next((s for s in SEGMENTS if s in estimates), None)
     if not _shares_time_base(recording):
         withheld["joint_angles"] = "modules do not share one time base: joint angles not " \
             "computed"
-    elif "pelvis" not in estimates:
-        withheld["joint_angles"] = "no pelvis module: the body frame, and so joint angles, " \
-            "need it"
-    else:
-        moving = _moving(recording.modules["pelvis"])
+    elif not any(j.proximal in estimates and j.distal in estimates for j in JOINTS):
+        have = ", ".join(_label(recording, s) for s in estimates)
+        withheld["joint_angles"] = (f"no joint has both its segments among the modules ({have})"
+                                    ": a joint angle needs the pelvis and a thigh (hip), a "
+                                    "thigh and its shank (knee) or a shank and its foot (ankle)")
+    elif root is not None:
+        moving = _moving(recording.modules[root])
         windows = find_alignment_windows({s: recording.modules[s] for s in estimates}, quats,
-                                         moving)
+                                         moving, pelvis=root)
         if windows.main is None or windows.missing:
             why = "; ".join(f"{_label(recording, s)}: {w}" for s, w in windows.missing.items())
             withheld["joint_angles"] = ("no upright still window to align the segments on "
@@ -291,14 +294,20 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
                 body = constrain_headings(quats, axes, moving, rate_hz)
                 chain_quats, checks = body.sensor_quat, body.checks
             own_window = windows.own_window
-            shared = windows.per_segment["pelvis"]
+            shared = windows.per_segment[root]
             align_windows = dict(windows.per_segment)
             right = _right_from_legs(chain_quats, axes, shared)
             align_moving = moving if refine_heading else None
-            alignment = align_chain(
-                chain_quats, shared, moving=align_moving,
-                windows={s: w for s, w in windows.per_segment.items() if w != shared},
-                right_earth=right)
+            if root == "pelvis" or right is not None:
+                alignment = align_chain(
+                    chain_quats, shared, pelvis=root, moving=align_moving,
+                    windows={s: w for s, w in windows.per_segment.items() if w != shared},
+                    right_earth=right)
+            else:
+                withheld["joint_angles"] = (
+                    "no pelvis module: the body's heading must then come from the legs' "
+                    "flexion axes, which need a thigh and its shank walking — joint angles not "
+                    "computed")
             for seg, chk in checks.items():
                 if chk.replaced:
                     notes.append(_replaced_note(recording, seg, chk))

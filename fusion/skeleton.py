@@ -110,24 +110,24 @@ def pose_body(q_segments: Mapping[str, FloatArray], dims: BodyDimensions,
               facing: FloatArray | None = None) -> dict[str, SegmentPose]:
     """World poses of every present segment for all samples (``q`` (N, 4) or (4,)).
 
-    The pelvis origin (mid hip joint centres) stays at ``(0, 0, hip height)``; a child
-    segment missing its parent is skipped (nothing to hang from). NaN orientations give NaN
-    poses. ``facing`` (see :func:`facing_correction`) turns the whole body about the vertical.
+    The pelvis origin (mid hip joint centres) stays at ``(0, 0, hip height)``. A segment whose
+    parent was not recorded (a suit without its pelvis, a knee alone) hangs from where that
+    parent's joint is in the standing posture, the missing segments held upright: the
+    recorded ones still move as measured. NaN orientations give NaN poses. ``facing`` (see
+    :func:`facing_correction`) turns the whole body about the vertical.
     """
     turn = np.array([1.0, 0.0, 0.0, 0.0]) if facing is None else np.asarray(facing, float)
     quats = {s: quat_multiply(turn, np.asarray(q, dtype=np.float64).reshape(-1, 4))
              for s, q in q_segments.items()}
-    poses: dict[str, SegmentPose] = {}
-    if "pelvis" not in quats:
-        return poses
-    qp = quats["pelvis"]
-    origin = np.broadcast_to(np.array([0.0, 0.0, dims.hip_height_m]), (len(qp), 3)).copy()
-    poses["pelvis"] = SegmentPose(origin, qp)
+    if not quats:
+        return {}
+    n = len(next(iter(quats.values())))
+    upright = np.broadcast_to(turn, (n, 4)).copy()
+    origin = np.broadcast_to(np.array([0.0, 0.0, dims.hip_height_m]), (n, 3)).copy()
+    chain: dict[str, SegmentPose] = {"pelvis": SegmentPose(origin, quats.get("pelvis", upright))}
     for seg in SEGMENTS[1:]:  # thigh before shank before foot, per side
         parent, offset = _parent_offset(seg, dims)
-        if seg not in quats or parent not in poses:
-            continue
-        pp = poses[parent]
+        pp = chain[parent]
         joint = pp.position + rotate(pp.quat, offset)
-        poses[seg] = SegmentPose(joint, quats[seg])
-    return poses
+        chain[seg] = SegmentPose(joint, quats.get(seg, upright))
+    return {s: p for s, p in chain.items() if s in quats}
