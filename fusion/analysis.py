@@ -37,6 +37,7 @@ from fusion.chain import (
 from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS, KNEE_CHAINS, SEGMENTS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
+from fusion.functional_alignment import functional_alignment
 from fusion.functional_axes import SegmentAxis, knee_hinge_axes, leg_axes
 from fusion.gaps import gap_counts, gap_findings, gap_spans, merge_spans, withhold_blind_spans
 from fusion.hinge_heading import constraint_knee_angles, hinge_heading_deviation_deg
@@ -267,6 +268,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     own_window: dict[str, str] = {}
     align_windows: dict[str, tuple[int, int]] = {}
     align_moving: np.ndarray | None = None
+    functional = False
     chain_quats = quats
     root = next((s for s in SEGMENTS if s in estimates), None)
     if not _shares_time_base(recording):
@@ -281,15 +283,35 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         moving = _moving(recording.modules[root])
         windows = find_alignment_windows({s: recording.modules[s] for s in estimates}, quats,
                                          moving, pelvis=root)
-        if windows.main is None or windows.missing:
+        gyros = {s: recording.modules[s].gyro_rates() for s in quats}
+        if windows.main is None:  # no upright rest at all: the walk alone (functional)
+            whole = (0, first.n_samples)
+            for side in ("left", "right"):
+                axes.update(leg_axes(quats, side, moving, whole, gyros, zero_is_stand=False))
+            if body_headings:
+                body = constrain_headings(quats, axes, moving, rate_hz)
+                chain_quats, checks = body.sensor_quat, body.checks
+            alignment = functional_alignment(chain_quats, axes, moving, pelvis=root)
+            why = "; ".join(f"{_label(recording, s)}: {w}" for s, w in windows.missing.items())
+            if alignment is None:
+                withheld["joint_angles"] = (f"no upright still window ({why}) and too little "
+                                            "walking to align the segments from it: joint "
+                                            "angles not computed")
+            else:
+                functional = True
+                notes.append(f"no upright still window ({why}): the segments are aligned "
+                             "from the walk alone (functional calibration) — flexion only, "
+                             "its zero the walk's mean posture, not standing: its range is "
+                             "right, its offset is not (so no physiological-range check); adduction "
+                             "and rotation withheld")
+        elif windows.missing:
             why = "; ".join(f"{_label(recording, s)}: {w}" for s, w in windows.missing.items())
             withheld["joint_angles"] = ("no upright still window to align the segments on "
                                         f"({why}): joint angles not computed")
         else:
             main = windows.main
             for side in ("left", "right"):
-                axes.update(leg_axes(quats, side, moving, main,
-                                     {s: recording.modules[s].gyro_rates() for s in quats}))
+                axes.update(leg_axes(quats, side, moving, main, gyros))
             if body_headings:
                 body = constrain_headings(quats, axes, moving, rate_hz)
                 chain_quats, checks = body.sensor_quat, body.checks
@@ -331,11 +353,18 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     if alignment is not None:
         segs = segment_orientations(chain_quats, alignment)
         angles = withhold_blind_spans(joint_angles(segs), blind, first.time_s)
+        if functional:  # the walk sets the frames' headings only to 10–30°: flexion only
+            angles = {j: np.concatenate([a[:, :1], np.full((a.shape[0], 2), np.nan)], axis=1)
+                      for j, a in angles.items()}
         ours_cmp = panel_orientations(segs, alignment)
         refs_cmp = panel_orientations(segment_orientations(refs.segments, alignment),
                                       alignment)
         ref_alignment = alignment
-        if refs.own_alignment and "pelvis" in refs.joints:
+        if functional and refs.own_alignment:
+            ref_alignment = functional_alignment(refs.joints, axes, _moving(
+                recording.modules[next(iter(refs.joints))]), pelvis=root or "pelvis") \
+                or alignment
+        elif refs.own_alignment and "pelvis" in refs.joints:
             ref_alignment = align_chain(
                 refs.joints, alignment.still, moving=align_moving,
                 windows={s: w for s, w in align_windows.items()
@@ -349,8 +378,9 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     deviation: dict[str, float] = {}
     knees: dict[str, HingeFlexion] = {}
     if constraint_knees and alignment is not None:
-        knees = constraint_knee_flexion(recording, still=alignment.still,
-                                        axes=_knee_axes(recording, axes, alignment.still))
+        stand = None if functional else alignment.still
+        knees = constraint_knee_flexion(recording, still=stand,
+                                        axes=_knee_axes(recording, axes, stand))
         constraint = {k: v.flexion_deg for k, v in knees.items()}
         if knees and first.n_samples > 1:
             constraint_3d, headings = constraint_knee_angles(
@@ -389,7 +419,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         constraint_knee_angles_deg=constraint_3d,
         withheld=withheld,
         hinge_axes={k: v.axes for k, v in knees.items()},
-        range_flags={name: flag_series(series) for name, series in (
+        # the ranges are about the standing zero, which a functional calibration does not have
+        range_flags={} if functional else {name: flag_series(series) for name, series in (
             ("joint_angles", angles), ("constraint_knee_flexion", constraint),
             ("constraint_knee_angles", constraint_3d)) if series},
         gap_spans_s=merge_spans(sp for e in estimates.values() for sp in gap_spans(e.gaps)),
@@ -424,8 +455,8 @@ def _right_from_legs(quats: Mapping[str, FloatArray], axes: Mapping[str, Segment
     return None if abs(m) < 1e-6 else np.array([m.real, m.imag, 0.0]) / abs(m)
 
 
-def _knee_axes(recording: Recording, axes: Mapping[str, SegmentAxis], still: tuple[int, int]
-               ) -> dict[str, HingeAxes]:
+def _knee_axes(recording: Recording, axes: Mapping[str, SegmentAxis],
+               still: tuple[int, int] | None) -> dict[str, HingeAxes]:
     """Each knee's signed hinge axes: Seel's gyro pair where it agrees with the inclination
     axes, else those (:func:`fusion.functional_axes.knee_hinge_axes`)."""
     out: dict[str, HingeAxes] = {}
@@ -436,7 +467,9 @@ def _knee_axes(recording: Recording, axes: Mapping[str, SegmentAxis], still: tup
         gyro: HingeAxes | None = None
         if g1 is not None and g2 is not None:
             try:
-                gyro = identify_hinge_axes(g1 - gyro_offset(g1, still), g2 - gyro_offset(g2, still),
+                if still is not None:
+                    g1, g2 = g1 - gyro_offset(g1, still), g2 - gyro_offset(g2, still)
+                gyro = identify_hinge_axes(g1, g2,
                                            valid=_both(recording.modules[th].gyr_valid,
                                                        recording.modules[sh].gyr_valid))
             except ValueError:
@@ -537,6 +570,8 @@ def _joint_agreement(angles: Mapping[str, FloatArray], ref_angles: Mapping[str, 
             continue
         est, ref = angles[j.name], ref_angles[j.name]
         for i, name in enumerate(JOINT_ANGLE_NAMES[j.kind]):
+            if np.count_nonzero(np.isfinite(est[:, i]) & np.isfinite(ref[:, i])) < 3:
+                continue  # withheld (a functional calibration's adduction, a blind span)
             st, pts = bland_altman(est[:, i], ref[:, i], wrap=True, strides=strides)
             stats.setdefault(j.name, {})[name] = st
             points.setdefault(j.name, {})[name] = pts

@@ -68,6 +68,11 @@ MIN_SWING_DEG: Final = 15.0
 #: plain filter give 31–49° either way, and the legs are then left unsigned.
 MAX_KNEE_MINOR_DEG: Final = 15.0
 MIN_WRONG_MINOR_DEG: Final = 25.0
+#: Without a stand the knee's skew decides: the smaller side of its range around the median
+#: is at most this share for the right pairing, at least :data:`MIN_WRONG_SKEW_SHARE` for the
+#: other (a knee: 0.25–0.35 of its range below the median; thigh + shank: ≈ 0.5).
+MAX_SKEW_MINOR_SHARE: Final = 0.35
+MIN_WRONG_SKEW_SHARE: Final = 0.40
 
 
 @dataclass(frozen=True)
@@ -162,12 +167,41 @@ def _one_sided_score(k: FloatArray) -> tuple[float, float, float]:
     return float(min(abs(lo), abs(hi))), float(lo), float(hi)
 
 
+def _knee_signs(q_thigh: FloatArray, q_shank: FloatArray, j_thigh: FloatArray,
+                j_shank: FloatArray, moving: BoolArray, still: tuple[int, int],
+                zero_is_stand: bool) -> tuple[float, float] | None:
+    """(common sign, shank's sign relative to the thigh's) from the knee's one-sidedness, or
+    None if the test is not clear. With the zero at a stand (full extension) the right pairing
+    barely goes below it; without one (the zero is the walk's mean posture) the right pairing
+    is the skewed one — a knee spends its time near extension and flexes far in swing."""
+    scores = []
+    for rel in (1.0, -1.0):
+        k = _knee_angle(q_thigh, q_shank, j_thigh, rel * j_shank, still)
+        k = k[moving] - np.nanmean(k[still[0]:still[1]])
+        k = k[np.isfinite(k)]
+        lo, med, hi = np.percentile(k, [2.0, 50.0, 98.0])
+        if zero_is_stand:
+            scores.append((float(min(abs(lo), abs(hi))), float(lo), float(hi), rel))
+        else:  # the smaller side's share of the range around the median: 0.5 is symmetric
+            up, down = hi - med, med - lo
+            scores.append((float(min(up, down) / max(up + down, 1e-9)), float(-down),
+                           float(up), rel))
+    (minor, lo, hi, rel), (other, *_) = sorted(scores)
+    clear = (minor <= MAX_KNEE_MINOR_DEG and other >= MIN_WRONG_MINOR_DEG) if zero_is_stand \
+        else (minor <= MAX_SKEW_MINOR_SHARE and other >= MIN_WRONG_SKEW_SHARE)
+    if not clear:
+        return None
+    return (1.0 if hi >= -lo else -1.0), rel
+
+
 def leg_axes(q: dict[str, FloatArray], side: str, moving: BoolArray, still: tuple[int, int],
-             gyr: dict[str, FloatArray | None]) -> dict[str, SegmentAxis]:
+             gyr: dict[str, FloatArray | None], *,
+             zero_is_stand: bool = True) -> dict[str, SegmentAxis]:
     """Signed flexion axes (pointing right) of one leg's thigh, shank and foot, where present
     and usable. ``q``/``gyr`` by segment name; ``moving`` the walking samples; ``still`` an
-    upright still period (the angles' zero). A segment whose axis or sign cannot be set from
-    the body is left out."""
+    upright still period (the angles' zero) — or, ``zero_is_stand=False``, any span whose mean
+    posture is the zero (a recording without a stand: the whole walk). A segment whose axis or
+    sign cannot be set from the body is left out."""
     segs = {k: f"{side}_{k}" for k in ("thigh", "shank", "foot")}
     raw: dict[str, SegmentAxis] = {}
     for part, seg in segs.items():
@@ -181,15 +215,10 @@ def leg_axes(q: dict[str, FloatArray], side: str, moving: BoolArray, still: tupl
     out: dict[str, SegmentAxis] = {}
     if "thigh" in raw and "shank" in raw:
         th, sh = raw["thigh"], raw["shank"]
-        scores = []
-        for rel in (1.0, -1.0):
-            k = _knee_angle(q[segs["thigh"]], q[segs["shank"]], th.axis, rel * sh.axis,
-                            still)
-            scores.append((*_one_sided_score(k[moving] - np.nanmean(k[still[0]:still[1]])),
-                           rel))
-        (minor, lo, hi, rel), (other, *_) = sorted(scores)
-        if minor <= MAX_KNEE_MINOR_DEG and other >= MIN_WRONG_MINOR_DEG:
-            common = 1.0 if hi >= -lo else -1.0
+        signs = _knee_signs(q[segs["thigh"]], q[segs["shank"]], th.axis, sh.axis, moving,
+                            still, zero_is_stand)
+        if signs is not None:
+            common, rel = signs
             out["thigh"] = _signed(th, common, "knee excursion")
             out["shank"] = _signed(sh, common * rel, "knee excursion")
     if "foot" in raw and "shank" in out:

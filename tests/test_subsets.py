@@ -76,3 +76,27 @@ def test_the_3d_body_hangs_a_segment_whose_parent_was_not_recorded() -> None:
     full = pose_body({s: q for s in ("pelvis", "right_thigh", "right_shank")}, dims)
     for seg in poses:
         np.testing.assert_allclose(poses[seg].position, full[seg].position)
+
+
+def test_no_rest_at_all_aligns_from_the_walk_alone() -> None:
+    """A capture that is walking from its first sample to its last (no upright rest): the
+    functional calibration from walking gives flexion only, its zero the walk's mean posture
+    (said in the notes); its shape within 10° of the truth once that offset is removed
+    (synthetic 16-step walk, seed 0: 3.6–9.4°); adduction and rotation withheld."""
+    w = walk(0, "clean", n_steps=16)
+    t = w.time_s
+    keep = (t >= w.events.still_end_s + 0.6) & (t < t[-1] - 3.6)
+    mods = {s: replace(sig, time_s=sig.time_s[keep] - sig.time_s[keep][0],
+                       **{f: getattr(sig, f)[keep] for f in
+                          ("gyr_rad_s", "acc_m_s2", "mag", "ref_quat", "gyr_valid",
+                           "acc_valid", "mag_valid", "ref_valid")
+                          if getattr(sig, f) is not None})
+            for s, sig in w.recording.modules.items()}
+    an = analyse_recording(replace(w.recording, modules=mods), FilterSettings.extended())
+    assert not an.withheld, an.withheld
+    assert any("functional calibration" in n for n in an.notes), an.notes
+    assert an.range_flags == {}
+    for joint, a in an.joint_angles_deg.items():
+        d = a[:, 0] - w.truth.joint_angles_deg[joint][keep, 0]
+        assert float(np.sqrt(np.nanmean((d - np.nanmean(d)) ** 2))) < 10.0, joint
+        assert np.all(np.isnan(a[:, 1:])), joint
