@@ -302,8 +302,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
                 notes.append(f"no upright still window ({why}): the segments are aligned "
                              "from the walk alone (functional calibration) — flexion only, "
                              "its zero the walk's mean posture, not standing: its range is "
-                             "right, its offset is not (so no physiological-range check); adduction "
-                             "and rotation withheld")
+                             "right, its offset is not (so no physiological-range check); "
+                             "adduction and rotation withheld")
         elif windows.missing:
             why = "; ".join(f"{_label(recording, s)}: {w}" for s, w in windows.missing.items())
             withheld["joint_angles"] = ("no upright still window to align the segments on "
