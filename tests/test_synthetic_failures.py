@@ -296,6 +296,21 @@ def test_today_soft_tissue_spoils_the_hinge_axes(seed: int) -> None:
     assert hinge_axis_errors_deg(w, "right") == hinge_axis_errors_deg(plain, "right")
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_the_analysis_refuses_the_spoiled_gyro_axes(seed: int) -> None:
+    """The same soft-tissue walk through the analysis: Seel's gyro pair departs > 20° from
+    the thigh's flexion axis identified from its inclination (which the roll about the long
+    axis cannot move), so the inclination axes serve the hinge, and the magnetometer-free
+    flexion is within 5° (measured 0.45/0.76/4.53/0.96°; 2.7–7.4° with the gyro axes)."""
+    w, an = session(seed, "soft"), extended_analysis(seed, "soft")
+    thigh = an.quality["left_thigh"].flexion_axis
+    assert thigh is not None
+    np.testing.assert_allclose(an.hinge_axes["left_knee"].j1, thigh.axis)  # not the gyro's
+    truth = w.truth.joint_angles_deg["left_knee"][:, 0]
+    err = float(np.sqrt(np.mean((an.constraint_knee_flexion_deg["left_knee"] - truth) ** 2)))
+    assert err < 5.0, err
+
+
 def test_soft_tissue_options() -> None:
     """Both thighs and a seeded phase; no artefact at all is the plain walk."""
     both = walk(0, "clean", soft_tissue=SoftTissue(modules=("M2", "M5"), phases=None))
