@@ -23,8 +23,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.conventions import KNEE_CHAINS
+from fusion.functional_axes import knee_hinge_axes, leg_axes
 from fusion.hinge_heading import DEFAULT_WINDOW_S, HingeHeadingTracker
-from fusion.joint_axis import MIN_RATE_RAD_S, HingeFlexionTracker, hinge_flexion
+from fusion.joint_axis import (
+    MIN_RATE_RAD_S,
+    HingeAxes,
+    HingeFlexionTracker,
+    hinge_flexion,
+    identify_hinge_axes,
+)
 from fusion.rotations import FloatArray
 
 __all__ = ["KneeSamples", "LiveHingeKnees"]
@@ -76,6 +83,9 @@ class LiveHingeKnees:
         self.window_s = window_s
         self._held: dict[str, list[tuple[KneeSamples, KneeSamples]]] = {
             k: [] for k, _, _ in KNEE_CHAINS}
+        #: the thigh's and shank's orientations of the held chunks (the inclination axes)
+        self._held_q: dict[str, list[tuple[FloatArray, FloatArray]]] = {
+            k: [] for k, _, _ in KNEE_CHAINS}
         self._moving_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEE_CHAINS}
         self._held_s: dict[str, float] = {k: 0.0 for k, _, _ in KNEE_CHAINS}
         self._knees: dict[str, _Knee] = {}
@@ -108,6 +118,8 @@ class LiveHingeKnees:
                 continue  # not the same frames: this chunk cannot pair them
             kn = self._knees.get(knee)
             if kn is None:
+                self._held_q[knee].append((np.asarray(quats[thigh], dtype=np.float64),
+                                           np.asarray(quats[shank], dtype=np.float64)))
                 self._hold(knee, thigh, shank, s1, s2)
                 continue
             kn.flexion.update(s1.gyr, s1.acc, s2.gyr, s2.acc, s2.dt,
@@ -122,6 +134,7 @@ class LiveHingeKnees:
         self._moving_s[knee] += self._moving_seconds(s1, s2)
         while self._held_s[knee] > MAX_BUFFER_S and len(held) > 1:
             old1, old2 = held.pop(0)  # the oldest waiting (the rest itself is kept apart)
+            self._held_q[knee].pop(0)
             self._held_s[knee] -= float(np.sum(old2.dt))
             self._moving_s[knee] -= self._moving_seconds(old1, old2)
         if self._moving_s[knee] >= self.axis_motion_s:
@@ -133,6 +146,36 @@ class LiveHingeKnees:
                   | (np.linalg.norm(s2.gyr, axis=1) > MIN_RATE_RAD_S))
         return float(np.sum(s2.dt[moving]))
 
+    def _axes(self, knee: str, thigh: str, shank: str, n_rest: int, g1: FloatArray,
+              g2: FloatArray, ok: np.ndarray) -> HingeAxes | None:
+        """The batch analysis' choice (:func:`fusion.functional_axes.knee_hinge_axes`): the
+        inclination axes of the held walk, Seel's gyro pair where it agrees with them; None
+        when the inclination cannot sign them (the gyro identification alone then decides)."""
+        held = self._held_q.pop(knee)
+        self._held_q[knee] = []
+        if not held:
+            return None
+        q1 = np.concatenate([np.tile(self.still_pose[thigh], (n_rest, 1)),
+                             *(h[0] for h in held)])
+        q2 = np.concatenate([np.tile(self.still_pose[shank], (n_rest, 1)),
+                             *(h[1] for h in held)])
+        moving = np.zeros(q1.shape[0], dtype=bool)
+        moving[n_rest:] = (np.linalg.norm(g1[n_rest:], axis=1) > MIN_RATE_RAD_S) \
+            | (np.linalg.norm(g2[n_rest:], axis=1) > MIN_RATE_RAD_S)
+        signed = leg_axes({thigh: q1, shank: q2}, thigh.split("_")[0], moving,
+                          (0, max(n_rest, 1)), {thigh: g1, shank: g2})
+        if thigh not in signed or shank not in signed:
+            return None
+        j1g: FloatArray | None = None
+        j2g: FloatArray | None = None
+        try:
+            gyro = identify_hinge_axes(g1, g2, valid=ok)
+            j1g, j2g = gyro.j1, gyro.j2
+        except ValueError:
+            pass
+        j1, j2, _ = knee_hinge_axes(signed[thigh], signed[shank], j1g, j2g)
+        return HingeAxes(j1, j2, float("nan"), 0, int(np.count_nonzero(moving)))
+
     def _identify(self, knee: str, thigh: str, shank: str) -> None:
         parts = [(self.rest[thigh], self.rest[shank]), *self._held.pop(knee)]
         self._held[knee] = []
@@ -142,10 +185,14 @@ class LiveHingeKnees:
 
         n_rest = self.rest[thigh].gyr.shape[0]
         try:
-            start = hinge_flexion(cat(0, "gyr"), cat(0, "acc"), cat(1, "gyr"), cat(1, "acc"),
+            g1, g2 = cat(0, "gyr"), cat(1, "gyr")
+            axes = self._axes(knee, thigh, shank, n_rest, g1, g2,
+                              cat(0, "gyr_ok") & cat(1, "gyr_ok"))
+            start = hinge_flexion(g1, cat(0, "acc"), g2, cat(1, "acc"),
                                   self.rate_hz, still=(0, n_rest),
                                   valid1=cat(0, "gyr_ok"), valid2=cat(1, "gyr_ok"),
-                                  acc_valid1=cat(0, "acc_ok"), acc_valid2=cat(1, "acc_ok"))
+                                  acc_valid1=cat(0, "acc_ok"), acc_valid2=cat(1, "acc_ok"),
+                                  axes=axes)
             flexion = HingeFlexionTracker(
                 start, np.nanmean(self.rest[thigh].acc, axis=0),
                 np.nanmean(self.rest[shank].acc, axis=0), cat(0, "gyr")[-1], cat(1, "gyr")[-1])

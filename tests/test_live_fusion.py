@@ -400,3 +400,18 @@ def test_a_clipping_gyro_is_reported_while_it_clips() -> None:
              if isinstance(f, DataFrame) and k % 4 == 1 else f for k, f in enumerate(wire)]
     for k in range(0, len(holey), 4):
         assert not clean.push(holey[k:k + 4]).gyro_saturated
+
+
+def test_the_live_hinge_refuses_a_spoiled_gyro_axis_too() -> None:
+    """A right thigh rolling on its soft tissue (``SoftTissue``: the real neura-walk thighs)
+    spoils Seel's gyro hinge axes; the live hinge, like the batch one, then takes the
+    inclination axes of the walk it held: its flexion within 1.5° (measured 0.72° and 0.50°
+    on seeds 0–1; with the gyro axes 2.13° and 1.87°)."""
+    from fusion.synthetic import SoftTissue
+
+    for seed in (0, 1):
+        w = synthetic.walk(seed, "clean", soft_tissue=SoftTissue(modules=("M5",)))
+        times, _, hinge, _ = _live_knees(w)
+        truth = w.truth.joint_angles_deg["right_knee"][sample_index(times)]
+        err = float(np.sqrt(np.mean((hinge[:, 0] - truth[:, 0]) ** 2)))
+        assert err < 1.5, (seed, err)
