@@ -137,7 +137,8 @@ class JobRunner:
                 s.add(Analysis(session_id=session_id, settings=summary["settings"],
                                quality=summary["quality"], agreement=summary["agreement"],
                                notes=summary["notes"], withheld=summary.get("withheld") or {},
-                               reference=reference_of(recording)))
+                               reference=reference_of(recording),
+                               range_flags=summary.get("range_flags") or {}))
                 done.state = "ready"
                 done.error = None
                 job = s.get(Job, job_id)

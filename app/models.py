@@ -153,6 +153,10 @@ class Analysis(Base):
     #: the recording's reference the agreement compares with: ``{"name": "Xsens",
     #: "has_magnetometer": true}``, None when the recording has none
     reference: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    #: per joint-angle method, joint and angle: the share outside the joint's physiological
+    #: range and the worst value (``fusion.Analysis.range_flags``, ``RangeFlag.to_dict``);
+    #: None for analyses stored before it
+    range_flags: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     session: Mapped[Session] = relationship(back_populates="analysis")
 

@@ -152,6 +152,35 @@ def test_two_sensors_on_one_segment_are_refused_and_nothing_is_stored(
         nothing_stored(srv, c, before)
 
 
+def test_the_detail_carries_heading_checks_range_flags_and_the_limits(
+        walk: dict[str, Any]) -> None:
+    """What the page names and flags arrives with the session detail: the body's verdict on
+    each leg module's magnetometer heading (the left shank and left foot replaced on this
+    walk), the physiological range flags of every joint-angle method, and the limits."""
+    from fusion.physiology import PHYSIOLOGICAL_RANGE_DEG
+
+    q = walk["quality"]
+    shank, foot = q["left_shank"]["heading_check"], q["left_foot"]["heading_check"]
+    assert shank["replaced"] and shank["reference"] == "left_thigh"
+    assert abs(shank["deviation_deg"]["left_thigh"]) > 90, shank
+    assert foot["replaced"] and foot["reference"] == "left_shank"
+    for seg in ("left_thigh", "right_thigh", "right_shank", "right_foot"):
+        assert q[seg]["heading_check"]["replaced"] is False, (seg, q[seg]["heading_check"])
+    assert q["pelvis"]["heading_check"] is None  # not checked: no flexion axis of its own
+    assert all(q[s]["orientation_source"] == "fusion" for s in q)
+
+    flags = walk["range_flags"]
+    assert set(flags) == {"joint_angles", "constraint_knee_flexion", "constraint_knee_angles"}
+    assert set(flags["joint_angles"]) == {f"{s}_{k}" for s in ("left", "right")
+                                          for k in ("hip", "knee", "ankle")}
+    knee = flags["joint_angles"]["left_knee"]["flexion"]
+    assert (knee["low_deg"], knee["high_deg"]) == (-15.0, 150.0)
+    assert knee["outside_share"] == 0.0 and knee["worst_deg"] is None  # fixed by the body
+    assert set(flags["constraint_knee_flexion"]) == {"left_knee", "right_knee"}
+    assert walk["physiological_range_deg"] == {
+        k: {a: list(lim) for a, lim in per.items()} for k, per in PHYSIOLOGICAL_RANGE_DEG.items()}
+
+
 def test_remapping_reimports_and_reanalyses_the_same_session(
         srv: ServerProcess, walk: dict[str, Any]) -> None:
     sid = walk["id"]

@@ -38,6 +38,7 @@ from app.models import Analysis, Artifact, Job, Session, Subject, User, check_su
 from app.revocation import cut
 from app.times import UtcTime, naive_utc
 from app.upload import read_multipart
+from fusion.physiology import PHYSIOLOGICAL_RANGE_DEG
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 State = Annotated[AppState, Depends(state_of)]
@@ -103,6 +104,15 @@ class SessionOut(BaseModel):
                                              "\"has_magnetometer\": true}; null: none")
     remappable: bool | None = Field(default=None, description="an Xsens session whose "
                                     "upload was kept: PUT …/mapping re-imports it")
+    range_flags: dict[str, Any] | None = Field(default=None, description="per joint-angle "
+                                               "method (joint_angles, constraint_knee_flexion,"
+                                               " constraint_knee_angles), joint and angle: "
+                                               "{low_deg, high_deg, outside_share, worst_deg}"
+                                               " against the physiological range; null: an "
+                                               "analysis stored before them")
+    physiological_range_deg: dict[str, dict[str, tuple[float, float]]] | None = Field(
+        default=None, description="the limits the page checks every joint angle against: "
+        "joint kind (hip, knee, ankle) → angle → [low, high] deg (fusion.physiology)")
 
 
 class MarkerIn(BaseModel):
@@ -143,6 +153,8 @@ def _out(sess: Session, *, detail: bool = False, names: bool = True,
         reference=_reference(sess.analysis) if detail and sess.analysis else None,
         remappable=sess.source_format == "xsens" and any(
             a.kind == "upload" for a in sess.artifacts) if detail else None,
+        range_flags=sess.analysis.range_flags if detail and sess.analysis else None,
+        physiological_range_deg=PHYSIOLOGICAL_RANGE_DEG if detail else None,
     )
 
 

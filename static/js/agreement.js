@@ -8,7 +8,8 @@ import { SEGMENTS, AXES, AXIS_LABEL, JOINTS, JOINT_KINDS, COLUMN_LABEL, label, s
   columnsOf, kindOf, referenceName } from "./conventions.js";
 import { purge, isDrawn } from "./plots.js";
 import { drawBA, BA_HEIGHT } from "./ba_plot.js";
-import { renderTable, focusTable } from "./rmse_table.js";
+import { renderTable, focusTable, jointSegments } from "./rmse_table.js";
+import { isVendor, notApplicable } from "./quality.js";
 
 const BA_POINTS = 1500;
 const FOCUSED_HEIGHT = 230;  // one joint kind: two rows, room for taller panels
@@ -18,11 +19,16 @@ const ANGLE_HEADS = ["flexion / dorsiflexion", "adduction / inversion", "interna
 export function agreementTab(ctx) {
   const { id, session } = ctx;
   const refName = referenceName(session.reference);
+  const quality = session.quality || {};
+  // modules without a gyroscope: their orientation is the vendor's own, nothing to compare
+  const vendor = SEGMENTS.filter((s) => isVendor(quality[s]));
+  const na = notApplicable(refName);
+  const offsets = h("p", { class: "muted small", id: "heading-offsets", hidden: true });
   const status = h("p", { class: "muted small", role: "status" }, "Loading agreement…");
   const table = h("table", { id: "rmse-table", class: "data-table compact rmse" });
   const views = {
-    segments: segmentView(),
-    joints: jointView(),
+    segments: segmentView(vendor, na),
+    joints: jointView(vendor, na),
   };
   const viewButtons = [["segments", "Segments (Eq. 10)"], ["joints", "Joints"]].map(([key, text]) =>
     h("button", { type: "button", role: "tab", class: "subtab ba-view", id: `ba-view-${key}`,
@@ -42,8 +48,10 @@ export function agreementTab(ctx) {
         + "difference. Solid line: bias; dashed: 95 % limits of agreement; shaded: their 95 % "
         + "confidence intervals. "
         + (refName ? `Reference: the ${refName} through the same alignment.`
-          : "This recording has no reference: there is nothing to compare with.")),
-      status, views.segments.el, views.joints.el),
+          : "This recording has no reference: there is nothing to compare with.")
+        + (vendor.length ? ` ${vendor.length === SEGMENTS.length ? "Every module"
+          : vendor.map(label).join(", ")}: ${na} (no gyroscope, so none of our fusion ran).` : "")),
+      offsets, status, views.segments.el, views.joints.el),
     h("section", { class: "rmse-section" }, h("h2", {}, "RMSE and limits of agreement"), table));
 
   let data = null;
@@ -59,7 +67,22 @@ export function agreementTab(ctx) {
     }
     const ag = data.agreement || {};
     status.textContent = ag.frame ? `Frame: ${ag.frame}.` : "";
-    renderTable(table, ag, data.quality || session.quality || {});
+    renderTable(table, ag, data.quality || quality, refName);
+    headingOffsets(ag);
+  }
+
+  // a reference with its own heading (the Xsens filter's magnetometers): its heading and ours
+  // differ by a constant per sensor, removed for the segment agreement and listed here
+  function headingOffsets(ag) {
+    const segs = SEGMENTS.filter((s) => ag.segments && ag.segments[s]
+      && typeof ag.segments[s].heading_offset_deg === "number");
+    if (!(session.reference && session.reference.has_magnetometer) || !segs.length) return;
+    offsets.hidden = false;
+    offsets.replaceChildren(`The ${refName} has its own heading reference: each sensor's `
+      + "constant heading offset to ours was removed for the segment agreement (",
+    ...segs.flatMap((s, i) => [i ? ", " : "", h("span", { class: "heading-offset-item",
+      "data-segment": s }, `${label(s)} ${fmtDeg(ag.segments[s].heading_offset_deg)}`)]),
+    `); the joint agreement compares the ${refName}'s joint angles as they are.`);
   }
 
   async function show(key) {
@@ -112,15 +135,22 @@ function panelGrid(cls, panels) {
       drawn = true;
       const pts = data.bland_altman_points || {};
       await Promise.all(panels.map((p) => drawBA(p.div, { name: p.name, st: statsOf(data.agreement || {}, p),
-        p: pts[p.name] && pts[p.name][p.col] }, p.height || BA_HEIGHT)));
+        p: pts[p.name] && pts[p.name][p.col], empty: p.empty }, p.height || BA_HEIGHT)));
     },
     destroy() { for (const p of panels) purge(p.div); },
   };
 }
 
-function segmentView() {
+const fmtDeg = (x) => `${x < 0 ? "−" : ""}${Math.abs(x).toFixed(1)}°`;
+// the words a vendor-orientation module's empty panel shows, in two lines (a narrow panel)
+// (Plotly reads a little markup in annotations: the name is escaped first)
+const naLines = (na) => na.replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;")
+  .replace(" — ", " —<br>").replace(/ as recorded$/, "<br>as recorded");
+
+function segmentView(vendor = [], na = "") {
   const panels = SEGMENTS.flatMap((seg) => AXES.map((axis) => ({ name: seg, col: axis,
     title: `${label(seg)} — ${AXIS_LABEL[axis]}`, cls: "ba-plot",
+    empty: vendor.includes(seg) ? naLines(na) : undefined,
     attrs: { "data-segment": seg, "data-axis": axis } })));
   const grid = panelGrid("ba-segments", panels);
   return { el: grid.el, destroy: grid.destroy,
@@ -132,10 +162,12 @@ function segmentView() {
 
 // rows: left and right of one joint next to each other (hip, hip, knee, knee, …), columns:
 // the three angles — the same reading order as a clinical gait report
-function jointView() {
+function jointView(vendor = [], na = "") {
   const order = JOINT_KINDS.flatMap((k) => ["left", "right"].map((s) => `${s}_${k}`));
+  const vendorJoint = (j) => jointSegments(j).some((s) => vendor.includes(s));
   const panels = order.flatMap((j) => columnsOf(j).map((c) => ({ name: j, col: c, kind: kindOf(j),
     title: `${label(j)} — ${COLUMN_LABEL[c]}`, cls: "ba-joint-plot",
+    empty: vendorJoint(j) ? naLines(na) : undefined,
     attrs: { "data-joint": j, "data-angle": c } })));
   const grid = panelGrid("ba-joints", panels);
   const heads = ANGLE_HEADS.map((t) => h("div", { class: "col-head" }, `${t} (deg)`));

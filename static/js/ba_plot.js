@@ -6,8 +6,9 @@ import { draw, PLOT_CONFIG, FONT } from "./plots.js";
 
 export const BA_HEIGHT = 170;
 
-/** `name` picks the side colour; `st` the stats (may be null); `p` {mean, diff} (may be null). */
-export function drawBA(el, { name, st, p }, height = BA_HEIGHT) {
+/** `name` picks the side colour; `st` the stats (may be null); `p` {mean, diff} (may be null);
+ *  `empty`: what an empty panel says (default "no points"). */
+export function drawBA(el, { name, st, p, empty = "no points" }, height = BA_HEIGHT) {
   const colour = colourOf(name);
   const traces = p && p.mean ? [{ type: "scatter", mode: "markers", x: p.mean, y: p.diff,
     marker: { color: colour, size: 3, opacity: 0.45 }, hovertemplate: "mean %{x:.1f}°, "
@@ -36,7 +37,7 @@ export function drawBA(el, { name, st, p }, height = BA_HEIGHT) {
     shapes,
   };
   if (!traces.length) {
-    layout.annotations = [{ text: "no points", xref: "paper", yref: "paper", x: 0.5, y: 0.5,
+    layout.annotations = [{ text: empty, xref: "paper", yref: "paper", x: 0.5, y: 0.5,
       showarrow: false, font: { color: "#718096" } }];
   }
   return draw(el, traces, layout, { ...PLOT_CONFIG, modeBarButtons: [["zoom2d", "resetScale2d",

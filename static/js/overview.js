@@ -8,9 +8,13 @@ import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, valueAt, purge, is
 import { Viewer, viewerToggles } from "./viewer.js";
 import { debounce } from "./dom.js";
 import { SeriesSource } from "./series.js";
+import { limitOf, isOutside, outsideWords, drawnYRange } from "./physiology.js";
 
 export function overviewTab(ctx) {
   const { id, pb, joints } = ctx;
+  // every joint line is drawn against its joint's physiological range (physiology.js)
+  const ranges = ctx.session.physiological_range_deg || null;
+  const limitsOf = (j) => (ranges ? (c) => limitOf(ranges, j, c) : null);
   // the knee flexion from the hinge constraint (no magnetometer): beside the 9-axis one, so a
   // disturbed shank's heading shows as the two disagreeing; analyses without it draw nothing
   const hinge = new SeriesSource(id, "constraint_knees");
@@ -87,21 +91,26 @@ export function overviewTab(ctx) {
     return Promise.all(JOINTS.map((j) => {
       const s = data && data.series[j];
       const traces = seriesTraces(s, columnsOf(j), { colour: colourOf(j), dashes: COLUMN_DASH,
-        names: columnsOf(j).map((c) => `${label(j)} ${COLUMN_LABEL[c]}`), width: [2, 1.4, 1.4] });
+        names: columnsOf(j).map((c) => `${label(j)} ${COLUMN_LABEL[c]}`), width: [2, 1.4, 1.4],
+        limits: limitsOf(j) });
       const hs = hinge.current() && hinge.current().series[j];
       if (hs) {
         traces.push(...seriesTraces(hs, ["flexion"], { colour: HINGE_COLOUR, width: 1.2,
-          names: [`${label(j)} flexion, no magnetometer`] }));
+          names: [`${label(j)} flexion, no magnetometer`], limits: limitsOf(j) }));
       }
       const h3 = hinge3d.current() && hinge3d.current().series[j];
       if (h3) {
         traces.push(...seriesTraces(h3, ["adduction", "internal_rotation"], { colour: HINGE_COLOUR,
           dashes: COLUMN_DASH.slice(1), width: 1.2, names: [`${label(j)} adduction, heading from the hinge`,
-            `${label(j)} int. rotation, heading from the hinge`] }));
+            `${label(j)} int. rotation, heading from the hinge`], limits: limitsOf(j) }));
       }
       const last = j.endsWith("ankle");
-      return draw(plots[j], traces, timeLayout({ t: pb.t, timeline: ctx.timeline, range,
-        xTitle: last ? "time (s)" : "" }));
+      // the axis spans what is drawn: an impossible value (not drawn) cannot stretch it.
+      // Hover: the nearest point only — six lines' labels do not fit a small plot (Plotly
+      // drops some, the × markers' explanation among them); the readout has every value
+      return draw(plots[j], traces, { ...timeLayout({ t: pb.t, timeline: ctx.timeline, range,
+        xTitle: last ? "time (s)" : "", yRange: ranges ? drawnYRange(traces) : null }),
+      hovermode: "closest" });
     }));
   }
 
@@ -110,7 +119,20 @@ export function overviewTab(ctx) {
     const series = joints.seriesAt(t);
     for (const j of JOINTS) {
       for (const c of columnsOf(j)) {
-        readoutCells[`${j}/${c}`].textContent = fmt(valueAt(series && series[j], c, t));
+        const v = valueAt(series && series[j], c, t);
+        const cell = readoutCells[`${j}/${c}`];
+        const lim = ranges ? limitOf(ranges, j, c) : null;
+        if (isOutside(lim, v)) {  // the number stays readable, flagged beside it
+          const why = outsideWords(lim);
+          cell.replaceChildren(fmt(v), " ", h("span", { class: "outside-flag", title: why,
+            "aria-label": why, role: "img" }, "⚠"));
+          cell.classList.add("outside");
+          cell.title = why;
+        } else if (cell.classList.contains("outside")) {
+          cell.classList.remove("outside");
+          cell.removeAttribute("title");
+          cell.textContent = fmt(v);
+        } else cell.textContent = fmt(v);
       }
     }
   }

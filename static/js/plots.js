@@ -2,6 +2,8 @@
 // `scatter` only (27 WebGL contexts would exhaust the browser), a cursor line over every time
 // plot, still periods and events as shapes, linked zoom across a group of plots.
 
+import { splitOutside, outsideTrace } from "./physiology.js";
+
 const Plotly = () => window.Plotly;
 
 export const PLOT_CONFIG = {
@@ -34,8 +36,10 @@ export function timeShapes(t, timeline) {
   return shapes;
 }
 
+/** `yRange`: a fixed y axis ([low, high]; joint plots: around what is drawn, never
+ *  stretched by an impossible value); autorange without. */
 export function timeLayout({ t = 0, timeline = null, range = null, yTitle = "deg",
-  xTitle = "", height, margin = {} } = {}) {
+  xTitle = "", height, margin = {}, yRange = null } = {}) {
   // no height: Plotly fills the container, whose size the CSS grid decides
   return {
     ...(height ? { height } : {}), autosize: true, font: FONT, showlegend: false, hovermode: "x",
@@ -46,22 +50,34 @@ export function timeLayout({ t = 0, timeline = null, range = null, yTitle = "deg
       ...(range ? { range: range.slice(), autorange: false } : { autorange: true }) },
     // y is fixed: a drag zooms time only, so all linked plots stay comparable
     yaxis: { title: { text: yTitle, standoff: 2 }, fixedrange: true, zeroline: true,
-      zerolinecolor: "#cbd5e0", gridcolor: "#edf2f7", linecolor: "#a0aec0" },
+      zerolinecolor: "#cbd5e0", gridcolor: "#edf2f7", linecolor: "#a0aec0",
+      ...(yRange ? { range: yRange.slice(), autorange: false } : {}) },
     shapes: timeShapes(t, timeline),
   };
 }
 
-/** Traces of one series' columns; nulls stay gaps (a dropped stretch is not drawn over). */
+/** Traces of one series' columns; nulls stay gaps (a dropped stretch is not drawn over).
+ *  `limits(column)` → [low, high] (joint angles): a sample outside is cut out of the line and
+ *  drawn as a × at the edge instead (physiology.js), after all the lines. */
 export function seriesTraces(series, columns, { colour, dashes, names, width = 1.6,
-  opacity = 1, group = "" } = {}) {
+  opacity = 1, group = "", limits = null } = {}) {
   if (!series) return [];
-  return columns.map((c, i) => ({
-    type: "scatter", mode: "lines", x: series.time_s, y: series.values[c] || [],
-    name: names ? names[i] : c, legendgroup: group,
-    line: { color: colour, width: Array.isArray(width) ? width[i] : width,
-      dash: dashes ? dashes[i] : "solid" },
-    opacity, connectgaps: false, hovertemplate: "%{y:.1f}°",
-  }));
+  const marks = [];
+  const lines = columns.map((c, i) => {
+    const name = names ? names[i] : c;
+    const lim = limits ? limits(c) : null;
+    const { y, out } = splitOutside(series.time_s, series.values[c] || [], lim);
+    const mark = outsideTrace(out, lim, name);
+    if (mark) marks.push(mark);
+    return {
+      type: "scatter", mode: "lines", x: series.time_s, y,
+      name, legendgroup: group, meta: { column: c, range: lim },
+      line: { color: colour, width: Array.isArray(width) ? width[i] : width,
+        dash: dashes ? dashes[i] : "solid" },
+      opacity, connectgaps: false, hovertemplate: "%{y:.1f}°",
+    };
+  });
+  return [...lines, ...marks];
 }
 
 export function countPoints(traces) {

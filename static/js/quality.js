@@ -10,6 +10,36 @@ const HINGE_FLAG_DEG = 5;
 const hingeOff = (q) => typeof q.hinge_heading_deviation_deg === "number"
   && q.hinge_heading_deviation_deg > HINGE_FLAG_DEG;
 
+// the joint between two leg segments, or the other leg's same segment (fusion/body_headings.py)
+function linkName(a, b) {
+  const [sa, pa] = a.split("_");
+  const [sb, pb] = b.split("_");
+  if (sa !== sb) return "other leg";
+  const parts = new Set([pa, pb]);
+  if (parts.has("thigh") && parts.has("shank")) return "knee";
+  if (parts.has("shank") && parts.has("foot")) return "ankle";
+  return `${label(b).toLowerCase()}`;
+}
+
+/** The body contradicted this module's magnetometer heading (`QualityFlags.heading_check`):
+ *  "magnetometer heading contradicts the body by 174° (knee) — joints use the constraint
+ *  heading from the left thigh"; null when it was not replaced. */
+export function headingContradiction(q) {
+  const hc = q && q.heading_check;
+  if (!hc || !hc.replaced) return null;
+  const dev = hc.deviation_deg || {};
+  // by how much: to the neighbour whose heading it now takes, else the worst disagreement
+  let by = hc.reference;
+  if (!by || typeof dev[by] !== "number") {
+    by = Object.keys(dev).filter((k) => Number.isFinite(dev[k]))
+      .sort((a, b) => Math.abs(dev[b]) - Math.abs(dev[a]))[0];
+  }
+  const deg = by !== undefined ? `by ${Math.abs(dev[by]).toFixed(0)}° (${linkName(hc.segment, by)}) ` : "";
+  return `magnetometer heading contradicts the body ${deg}— ${hc.reference
+    ? `joints use the constraint heading from the ${label(hc.reference).toLowerCase()}`
+    : "no neighbouring module to take a heading from: its joints' rotation is not to trust"}`;
+}
+
 /** Problems of one segment's module as sentences; [] when clean. */
 export function segmentIssues(q) {
   if (!q) return [];
@@ -34,6 +64,10 @@ export function segmentIssues(q) {
     out.push(`heading off the knee hinge's by up to ${q.hinge_heading_deviation_deg.toFixed(1)}° `
       + "(a field turned at the thigh or shank: the green knee angles do not use it)");
   }
+  if (q.alignment_note) out.push(q.alignment_note);
+  // first: it decides which of this module's angles are the magnetometer's
+  const contradicted = headingContradiction(q);
+  if (contradicted) out.unshift(contradicted);
   return out;
 }
 
@@ -80,6 +114,18 @@ export function qualitySummary(quality) {
     + `started afresh from the accelerometer and magnetometer (${reinit.length ? reinit.map(label)
       .join(", ") : "none"}). Marked red on every time axis.\n${gapped.map((s) => `${label(s)}: `
       + `${segmentIssues(quality[s]).filter((t) => t.includes("gap")).join("")}`).join("\n")}`)] : [];
+  // a module whose magnetometer heading the body contradicts: named, one flag each
+  const checked = segs.filter((s) => quality[s].heading_check);
+  const replaced = checked.filter((s) => headingContradiction(quality[s]));
+  const headingTip = "each leg module's flexion axis, identified from walking, must point the "
+    + "same way in the room as its neighbours' (a hinge knee, the ankle, the other leg). A "
+    + "module far off (more than 45°) has a magnetometer heading the body contradicts: its "
+    + "joints are computed with the heading the joint constraint gives (fusion/body_headings.py)";
+  const headings = checked.length ? (replaced.length ? replaced.map((s) => {
+    const text = `${label(s)}: ${headingContradiction(quality[s])}`;
+    return h("span", { class: "flag bad heading-contradicted", "data-segment": s,
+      title: `${text}.\n${headingTip}` }, "⚠ ", text);
+  }) : [flag(true, "segment headings: agree with the body", headingTip)]) : [];
   return [
     flag(dropped === 0, `dropped frames: ${dropped}`),
     ...gaps,
@@ -90,5 +136,15 @@ export function qualitySummary(quality) {
       segs.filter((s) => !quality[s].still_period_found).map(label).join(", ") || "found on all"),
     ...magnetic,
     ...hinge,
+    ...headings,
   ];
+}
+
+/** A module without a gyroscope whose orientation is the file's own (`orientation_source`
+ *  "vendor"): none of this project's fusion ran on it. */
+export function isVendor(q) { return Boolean(q && q.orientation_source === "vendor"); }
+
+/** What a fusion row of a vendor-orientation module says instead of an empty cell. */
+export function notApplicable(refName) {
+  return `not applicable — orientation from the ${refName || "vendor's filter"} as recorded`;
 }

@@ -7,7 +7,7 @@ import { SEGMENTS, AXES, AXIS_LABEL, MODULE_OF, colourOf, label, sideOf, REFEREN
 import { draw, timeLayout, seriesTraces, Cursors, LinkedZoom, purge, isDrawn, timeShapes }
   from "./plots.js";
 import { SeriesSource } from "./series.js";
-import { segmentIssues, warnMark } from "./quality.js";
+import { segmentIssues, warnMark, isVendor, notApplicable } from "./quality.js";
 import { debounce } from "./dom.js";
 
 export function segmentsTab(ctx) {
@@ -18,10 +18,14 @@ export function segmentsTab(ctx) {
   const plots = [];
   const note = h("p", { class: "muted small", id: "reference-note" });
   const cells = [h("div", {}), ...AXES.map((a) => h("div", { class: "col-head" }, `${AXIS_LABEL[a]} (deg)`))];
+  // modules without a gyroscope: the line is the recorded vendor orientation, not our fusion
+  const vendor = new Set(SEGMENTS.filter((seg) => isVendor(session.quality && session.quality[seg])));
   for (const seg of SEGMENTS) {
     const issues = segmentIssues(session.quality && session.quality[seg]);
     cells.push(h("div", { class: `row-head side-${sideOf(seg)}` }, h("strong", {}, label(seg)),
-      h("span", { class: "muted" }, ` ${MODULE_OF[seg]} `), warnMark(issues, label(seg))));
+      h("span", { class: "muted" }, ` ${MODULE_OF[seg]} `), warnMark(issues, label(seg)),
+      vendor.has(seg) ? h("span", { class: "not-applicable small", "data-segment": seg },
+        `algorithm: ${notApplicable(refName)}`) : null));
     for (const axis of AXES) {
       const el = h("div", { class: "euler-plot", "data-segment": seg, "data-axis": axis,
         "aria-label": `${label(seg)} ${AXIS_LABEL[axis]}` });
@@ -46,7 +50,9 @@ export function segmentsTab(ctx) {
     if (b.status === "rejected") {
       note.textContent = ` — reference not available: ${b.reason.message}`;
     } else if (!Object.keys(b.value.series || {}).length) {
-      note.textContent = " — this recording has no reference";
+      note.textContent = vendor.size ? ` — ${[...vendor].map(label).join(", ")}: the orientation `
+        + `is the ${refName || "vendor's filter"}'s as recorded (no gyroscope): nothing to compare`
+        : " — this recording has no reference";
     } else note.textContent = "";
   }
 
@@ -59,7 +65,8 @@ export function segmentsTab(ctx) {
         ...seriesTraces(ref && ref.series[segment], [axis], { colour: REFERENCE_COLOUR,
           dashes: ["dash"], names: [refName || "reference"], width: 1.5 }),
         ...seriesTraces(est && est.series[segment], [axis], { colour: colourOf(segment),
-          names: ["algorithm"], width: 1.8 }),
+          names: [vendor.has(segment) ? `${refName || "vendor"} as recorded` : "algorithm"],
+          width: 1.8 }),
       ];
       const bottom = i >= plots.length - 3;
       return draw(p, traces, timeLayout({ t: pb.t, timeline: ctx.timeline, range, height: 140,

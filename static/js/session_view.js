@@ -3,6 +3,7 @@
 import { getJSON, postJSON, jobFraction, TERMINAL_STATES } from "./api.js";
 import { h, clear, formatDate } from "./dom.js";
 import { qualitySummary } from "./quality.js";
+import { rangeSummary } from "./physiology.js";
 import { legend } from "./legend.js";
 import { Playback, playbackBar } from "./playback.js";
 import { SeriesSource } from "./series.js";
@@ -181,14 +182,23 @@ function header(s, rights, actions = {}) {
           title: "a colleague shared this subject's sessions with you" },
           s.owner_name ? `shared with you by ${s.owner_name}` : "shared with you") : null)),
     h("div", { class: "session-quality", id: "quality-summary" }, qualitySummary(s.quality),
+      s.quality ? rangeSummary(s.range_flags) : null,
       s.calibrated_modules ? h("span", { class: missing.length ? "flag bad" : "flag ok",
         title: missing.length ? `${missing.join(", ")}: no magnetometer calibration was used`
           : "every module had a calibration" },
       missing.length ? `⚠ uncalibrated: ${missing.join(", ")}` : "✓ calibrated: M1–M7") : null),
     withheld ? h("p", { class: "notice withheld-note", id: "withheld-note", role: "note" },
       h("strong", {}, `Ready, but ${withheld.what}: `), withheld.why) : null,
-    notes.length || s.notes ? h("ul", { class: "analysis-notes", id: "analysis-notes" },
-      s.notes ? h("li", { class: "muted" }, s.notes) : null,
-      notes.map((n) => h("li", {}, n))) : null,
-    importPanel(s, { owner: rights.owner, onRemapped: actions.onRemapped }));
+    s.notes ? h("p", { class: "session-notes muted", id: "session-notes" }, s.notes) : null,
+    h("div", { class: "header-details" }, notesPanel(notes),
+      importPanel(s, { owner: rights.owner, onRemapped: actions.onRemapped })));
+}
+
+/** The analysis' notes (`notes_analysis`: replaced headings, modules aligned on their own
+ *  still window, gaps …), collapsed beside "Imported": the flags above say the gist. */
+function notesPanel(notes) {
+  if (!notes.length) return null;
+  return h("details", { class: "analysis-details", id: "analysis-details" },
+    h("summary", {}, `Analysis notes (${notes.length})`),
+    h("ul", { class: "analysis-notes", id: "analysis-notes" }, notes.map((n) => h("li", {}, n))));
 }
