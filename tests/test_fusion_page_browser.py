@@ -300,6 +300,10 @@ def test_the_opensense_walk_shows_joint_angles_and_not_applicable_fusion_rows(
     page.click("#tab-segments")
     expect(page.locator(".euler-grid .not-applicable")).to_have_count(7)
     expect(page.locator(".euler-grid .not-applicable").first).to_have_text(f"algorithm: {na}")
+    expect(page.locator(".segments .line-key")).to_contain_text(
+        "Xsens filter as recorded (no gyroscope: no fusion)")
+    expect(page.locator("#reference-key")).to_have_count(0)  # nothing is compared
+    _shot(page, shots, "fusion-opensense-segments")
     page.click("#tab-agreement")
     expect(page.locator("#rmse-table td.not-applicable")).to_have_count(7 * 3 + 6 * 3)
     expect(page.locator("#rmse-table td.not-applicable").first).to_have_text(na)

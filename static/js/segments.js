@@ -33,11 +33,14 @@ export function segmentsTab(ctx) {
       cells.push(el);
     }
   }
+  const allVendor = vendor.size === SEGMENTS.length;
   const el = h("div", { class: "tab-panel segments" },
-    h("p", { class: "line-key" }, h("span", { class: "key solid" }), "algorithm (double-stage fusion) ",
-      h("span", { class: "key dash ref" }), h("span", { id: "reference-key" },
-        refName ? `${refName} (reference) ` : "no reference in this recording "),
-      h("span", { class: "key still" }), "still period", note),
+    h("p", { class: "line-key" }, h("span", { class: "key solid" }), allVendor
+      ? `${refName || "vendor's filter"} as recorded (no gyroscope: no fusion) `
+      : "algorithm (double-stage fusion) ",
+    allVendor ? null : [h("span", { class: "key dash ref" }), h("span", { id: "reference-key" },
+      refName ? `${refName} (reference) ` : "no reference in this recording ")],
+    h("span", { class: "key still" }), "still period", note),
     h("div", { class: "euler-grid" }, cells));
 
   const cursors = new Cursors();
