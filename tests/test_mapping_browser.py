@@ -163,6 +163,7 @@ def test_the_page_maps_the_walk_leaves_the_extras_out_and_the_session_shows_it(
     expect(state).to_have_attribute("title", "no pelvis module: the body frame, and so joint "
                                     "angles, need it")
     expect(page.locator("#withheld-note")).to_contain_text("no pelvis module")
+    expect(page.locator("#range-summary")).to_have_count(0)  # no joint angles: nothing judged
     assert page.url.split("#")[1].startswith(f"/session/{stored['id']}")
     page.click("#import-details summary")
     expect(page.locator('#import-ignored tr[data-device="00B40B91"]')).to_contain_text("left out")

@@ -83,9 +83,10 @@ const share = (x) => (x < 0.001 ? "< 0.1 %" : x < 0.01 ? `${(100 * x).toFixed(1)
   : `${Math.round(100 * x)} %`);
 
 /** The joint angles that left their range, as [{text, tip}] ("Left knee flexion outside its
- *  range 3 % of the time"); [] when none did, null for an analysis stored before the flags. */
+ *  range 3 % of the time"); [] when none did, null when there is nothing to judge. */
 export function outsideItems(rangeFlags) {
-  if (!rangeFlags) return null;
+  // none stored (an older analysis) or nothing to judge (no joint angles were computed)
+  if (!rangeFlags || !Object.values(rangeFlags).some((j) => j && Object.keys(j).length)) return null;
   const items = [];
   for (const [method, joints] of Object.entries(rangeFlags)) {
     for (const [joint, angles] of Object.entries(joints || {})) {
@@ -103,7 +104,8 @@ export function outsideItems(rangeFlags) {
 }
 
 /** The header's flag: which joint angles left their range and for how long (one flag; the
- *  full list in its tooltip); "within" when none did; null for an analysis stored before. */
+ *  full list in its tooltip); "within" when none did; null for an analysis stored before
+ *  the flags or one without joint angles. */
 export function rangeSummary(rangeFlags) {
   const items = outsideItems(rangeFlags);
   if (items === null) return null;
