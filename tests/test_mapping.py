@@ -184,7 +184,10 @@ def test_the_detail_carries_heading_checks_range_flags_and_the_limits(
 def test_remapping_reimports_and_reanalyses_the_same_session(
         srv: ServerProcess, walk: dict[str, Any]) -> None:
     sid = walk["id"]
-    no_pelvis = {**{d: s for d, s in NEURA_MAP.items() if s != "pelvis"}}
+    # neither the pelvis nor a thigh: shanks and feet alone cannot say where the body's right
+    # is (the legs alone give knees and ankles; tests/test_subsets.py)
+    no_pelvis = {**{d: s for d, s in NEURA_MAP.items()
+                    if s not in ("pelvis", "left_thigh", "right_thigh")}}
     _, bob = srv.add_user("bob-remap")
     with srv.client(bob) as c:  # not the owner
         assert c.put(f"/api/sessions/{sid}/mapping",
@@ -204,8 +207,8 @@ def test_remapping_reimports_and_reanalyses_the_same_session(
         assert "pelvis" not in detail["import_report"]["sensors"]
         assert {"file": NEURA[0].name, "device_id": "00B40B91", "reason": "left out"} in \
             detail["import_report"]["ignored"]
-        # no pelvis, no body frame: the joint angles are withheld, and the reason is shown
-        assert "no pelvis module" in detail["withheld"]["joint_angles"]
+        # no pelvis and no thigh, no body frame: joint angles withheld, the reason shown
+        assert "need a thigh and its shank" in detail["withheld"]["joint_angles"]
         listed = next(s for s in c.get("/api/sessions").json() if s["id"] == sid)
         assert listed["state"] == "ready" and "joint_angles" in listed["withheld"]
         r = c.put(f"/api/sessions/{sid}/mapping",
@@ -215,7 +218,7 @@ def test_remapping_reimports_and_reanalyses_the_same_session(
         assert detail["withheld"] == {} and len(detail["import_report"]["sensors"]) == 7
         assert len([s for s in c.get("/api/sessions").json() if s["id"] == sid]) == 1
     log = srv._cli("data", "audit", "--session", sid)
-    assert log.count(" remap ") == 2 and "sensors=6" in log and "sensors=7" in log
+    assert log.count(" remap ") == 2 and "sensors=4" in log and "sensors=7" in log
 
 
 def test_a_session_of_another_format_has_no_mapping_and_names_its_reference(

@@ -5,7 +5,7 @@ do not overlap the walk's: leaving them out matters), uploaded and analysed; the
 lists device → segment with the files, the left-out files and the importer's warnings, and
 names the reference (the Xsens filter); two sensors on one segment are refused before anything
 is sent, and nothing is stored; the mapping changed on the session page re-analyses it (the
-pelvis left out: "ready · no joint angles", amber, on the page and in the list).
+pelvis and thighs left out: "ready · no joint angles", amber, on the page and in the list).
 
 The browser, its flags, the Content-Security-Policy and JavaScript-error watch and the sign-in
 are test_browser's (imported, not copied).
@@ -26,6 +26,9 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 NEURA = sorted((SHARED / "neura-walk" / "imu").glob("S02-Trial-Walk-1-000_*.txt"))
 EXTRAS = [SHARED / "xsens-opensim" / f"MT_012005D6_031-000_{d}.txt"
           for d in ("00B421AF", "00B42263")]
+WITHHELD_NO_PELVIS = ("no pelvis module: the body's heading must then come from the legs' "
+                      "flexion axes, which need a thigh and its shank walking — joint angles "
+                      "not computed")
 NEURA_MAP = {"00B40B91": "pelvis", "00B40C45": "left_thigh", "00B40C3C": "right_thigh",
              "00B40C44": "left_shank", "00B40C47": "right_shank", "00B40C55": "left_foot",
              "00B40C48": "right_foot"}
@@ -154,14 +157,15 @@ def test_the_page_maps_the_walk_leaves_the_extras_out_and_the_session_shows_it(
     page.click("#remap-apply")
     expect(page.locator("#remap-problem")).to_contain_text(
         "Two sensors on one segment — left foot: 00B40C48 and 00B40C55")
-    # … the pelvis left out is analysed again, the same session: ready, but no joint angles
+    # … the pelvis and thighs left out (shanks and feet cannot say where the body's right is)
+    # is analysed again, the same session: ready, but no joint angles
     page.select_option('#remap select[data-device="00B40C48"]', "right_foot")
-    page.select_option('#remap select[data-device="00B40B91"]', "ignore")
+    for device in ("00B40B91", "00B40C45", "00B40C3C"):
+        page.select_option(f'#remap select[data-device="{device}"]', "ignore")
     page.click("#remap-apply")
     state = page.locator("#session-state")
     expect(state).to_have_text("ready · no joint angles", timeout=ANALYSIS_S * 1000)
-    expect(state).to_have_attribute("title", "no pelvis module: the body frame, and so joint "
-                                    "angles, need it")
+    expect(state).to_have_attribute("title", WITHHELD_NO_PELVIS)
     expect(page.locator("#withheld-note")).to_contain_text("no pelvis module")
     expect(page.locator("#range-summary")).to_have_count(0)  # no joint angles: nothing judged
     assert page.url.split("#")[1].startswith(f"/session/{stored['id']}")
@@ -172,8 +176,7 @@ def test_the_page_maps_the_walk_leaves_the_extras_out_and_the_session_shows_it(
     badge = page.locator(f'#session-table tr[data-session="{stored["id"]}"] .badge')
     expect(badge).to_have_text("ready · no joint angles")
     expect(badge).to_have_class("badge state-withheld")
-    expect(badge).to_have_attribute("title", "no pelvis module: the body frame, and so joint "
-                                    "angles, need it")
+    expect(badge).to_have_attribute("title", WITHHELD_NO_PELVIS)
     assert [s["id"] for s in sessions_of(page, server)] == [stored["id"]]
 
 
