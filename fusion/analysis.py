@@ -19,26 +19,23 @@ from fusion.agreement import (
     AgreementStats,
     BlandAltmanPoints,
     OrientationAgreement,
-    align_heading,
     bland_altman,
     compare_orientations,
 )
-from fusion.alignment_window import find_alignment_windows
-from fusion.body_headings import HeadingCheck, constrain_headings, lateral_heading
+from fusion.body_alignment import align_body, realign, segment_label
+from fusion.body_headings import HeadingCheck
 from fusion.calibration import check_field
 from fusion.chain import (
     ChainAlignment,
-    align_chain,
     joint_angles,
     panel_orientations,
     segment_orientations,
     trajectory_points,
 )
-from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS, KNEE_CHAINS, SEGMENTS
+from fusion.conventions import JOINT_ANGLE_NAMES, JOINTS, KNEE_CHAINS
 from fusion.estimate import ModuleEstimate, estimate_module
 from fusion.filter import FusionParams
-from fusion.functional_alignment import functional_alignment
-from fusion.functional_axes import SegmentAxis, knee_hinge_axes, leg_axes
+from fusion.functional_axes import SegmentAxis, knee_hinge_axes
 from fusion.gaps import gap_counts, gap_findings, gap_spans, merge_spans, withhold_blind_spans
 from fusion.hinge_heading import constraint_knee_angles, hinge_heading_deviation_deg
 from fusion.joint_axis import (
@@ -49,7 +46,8 @@ from fusion.joint_axis import (
 )
 from fusion.physiology import RangeFlag, flag_series
 from fusion.recording import ModuleSignals, Recording
-from fusion.rest import detect_still, gyro_offset, still_mask
+from fusion.references import references
+from fusion.rest import detect_still, gyro_offset
 from fusion.rotations import FloatArray, euler_zyx
 from fusion.settings import FilterSettings
 from fusion.vendor_orientation import vendor_estimate
@@ -205,12 +203,6 @@ def _field_warnings(sig: ModuleSignals, calibration: CalibrationRecord | None,
                        mag_valid=sig.mag_valid, acc_valid=sig.acc_valid)
 
 
-def _shares_time_base(rec: Recording) -> bool:
-    sigs = list(rec.modules.values())
-    t0 = sigs[0].time_s
-    return all(s.n_samples == t0.size and np.allclose(s.time_s, t0) for s in sigs[1:])
-
-
 def analyse_recording(recording: Recording, settings: FilterSettings | None = None, *,
                       calibrations: Mapping[str, CalibrationRecord] | None = None,
                       strides: Sequence[tuple[int, int]] | None = None,
@@ -242,7 +234,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             if sig.ref_quat is not None and np.any(np.isfinite(sig.ref_quat)):
                 estimates[seg], vendor[seg] = vendor_estimate(sig)
                 continue
-            notes.append(f"{_label(recording, seg)}: no gyroscope/accelerometer and no "
+            notes.append(f"{segment_label(recording, seg)}: no gyroscope/accelerometer and no "
                          "vendor orientation — left out")
             continue
         params = FusionParams(settings=settings, calibration=calibrations.get(sig.module),
@@ -253,7 +245,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         raise ValueError("no module has a gyroscope and accelerometer, nor a vendor "
                          "orientation: nothing to analyse")
     if vendor:
-        names = ", ".join(_label(recording, s) for s in vendor)
+        names = ", ".join(segment_label(recording, s) for s in vendor)
         notes.append(f"{names}: no gyroscope — the orientation is the recorded {ref_name} one "
                      "(stage 1 not applicable; joint angles and 3D from it)")
         recording = replace(recording, modules={**recording.modules, **vendor})
@@ -261,86 +253,18 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
     quats = {seg: e.quat for seg, e in estimates.items()}
     first = next(iter(recording.modules.values()))
     rate_hz = float(1.0 / np.median(np.diff(first.time_s))) if first.n_samples > 1 else 1.0
-    alignment: ChainAlignment | None = None
-    withheld: dict[str, str] = {}
-    checks: dict[str, HeadingCheck] = {}
-    axes: dict[str, SegmentAxis] = {}
-    own_window: dict[str, str] = {}
-    align_windows: dict[str, tuple[int, int]] = {}
-    align_moving: np.ndarray | None = None
-    functional = False
-    chain_quats = quats
-    root = next((s for s in SEGMENTS if s in estimates), None)
-    if not _shares_time_base(recording):
-        withheld["joint_angles"] = "modules do not share one time base: joint angles not " \
-            "computed"
-    elif not any(j.proximal in estimates and j.distal in estimates for j in JOINTS):
-        have = ", ".join(_label(recording, s) for s in estimates)
-        withheld["joint_angles"] = (f"no joint has both its segments among the modules ({have})"
-                                    ": a joint angle needs the pelvis and a thigh (hip), a "
-                                    "thigh and its shank (knee) or a shank and its foot (ankle)")
-    elif root is not None:
-        moving = _moving(recording.modules[root])
-        windows = find_alignment_windows({s: recording.modules[s] for s in estimates}, quats,
-                                         moving, pelvis=root)
-        gyros = {s: recording.modules[s].gyro_rates() for s in quats}
-        if windows.main is None:  # no upright rest at all: the walk alone (functional)
-            whole = (0, first.n_samples)
-            for side in ("left", "right"):
-                axes.update(leg_axes(quats, side, moving, whole, gyros, zero_is_stand=False))
-            if body_headings:
-                body = constrain_headings(quats, axes, moving, rate_hz)
-                chain_quats, checks = body.sensor_quat, body.checks
-            alignment = functional_alignment(chain_quats, axes, moving, pelvis=root)
-            why = "; ".join(f"{_label(recording, s)}: {w}" for s, w in windows.missing.items())
-            if alignment is None:
-                withheld["joint_angles"] = (f"no upright still window ({why}) and too little "
-                                            "walking to align the segments from it: joint "
-                                            "angles not computed")
-            else:
-                functional = True
-                notes.append(f"no upright still window ({why}): the segments are aligned "
-                             "from the walk alone (functional calibration) — flexion only, "
-                             "its zero the walk's mean posture, not standing: its range is "
-                             "right, its offset is not (so no physiological-range check); "
-                             "adduction and rotation withheld")
-        elif windows.missing:
-            why = "; ".join(f"{_label(recording, s)}: {w}" for s, w in windows.missing.items())
-            withheld["joint_angles"] = ("no upright still window to align the segments on "
-                                        f"({why}): joint angles not computed")
-        else:
-            main = windows.main
-            for side in ("left", "right"):
-                axes.update(leg_axes(quats, side, moving, main, gyros))
-            if body_headings:
-                body = constrain_headings(quats, axes, moving, rate_hz)
-                chain_quats, checks = body.sensor_quat, body.checks
-            own_window = windows.own_window
-            shared = windows.per_segment[root]
-            align_windows = dict(windows.per_segment)
-            right = _right_from_legs(chain_quats, axes, shared)
-            align_moving = moving if refine_heading else None
-            if root == "pelvis" or right is not None:
-                alignment = align_chain(
-                    chain_quats, shared, pelvis=root, moving=align_moving,
-                    windows={s: w for s, w in windows.per_segment.items() if w != shared},
-                    right_earth=right)
-            else:
-                withheld["joint_angles"] = (
-                    "no pelvis module: the body's heading must then come from the legs' "
-                    "flexion axes, which need a thigh and its shank walking — joint angles not "
-                    "computed")
-            for seg, chk in checks.items():
-                if chk.replaced:
-                    notes.append(_replaced_note(recording, seg, chk))
-            for seg, why in own_window.items():
-                notes.append(f"{_label(recording, seg)} {why}")
+    body = align_body(recording, estimates, quats, rate_hz, refine_heading=refine_heading,
+                      check_headings=body_headings)
+    alignment, chain_quats, axes, functional = body.alignment, body.quats, body.axes, \
+        body.functional
+    withheld = {"joint_angles": body.withheld} if body.withheld else {}
+    notes.extend(body.notes)
     notes.extend(withheld.values())
     gap_notes, blind = gap_findings(recording, estimates)
     notes.extend(gap_notes)
 
-    refs = _references(recording, {s: e for s, e in estimates.items() if s not in vendor},
-                       chain_quats, align_windows)
+    refs = references(recording, {s: e for s, e in estimates.items() if s not in vendor},
+                      chain_quats, body.windows)
     offsets = refs.offsets
     ours_cmp: dict[str, FloatArray] = chain_quats
     refs_cmp = refs.segments
@@ -359,17 +283,7 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         ours_cmp = panel_orientations(segs, alignment)
         refs_cmp = panel_orientations(segment_orientations(refs.segments, alignment),
                                       alignment)
-        ref_alignment = alignment
-        if functional and refs.own_alignment:
-            ref_alignment = functional_alignment(refs.joints, axes, _moving(
-                recording.modules[next(iter(refs.joints))]), pelvis=root or "pelvis") \
-                or alignment
-        elif refs.own_alignment and "pelvis" in refs.joints:
-            ref_alignment = align_chain(
-                refs.joints, alignment.still, moving=align_moving,
-                windows={s: w for s, w in align_windows.items()
-                         if s in refs.joints and w != alignment.still},
-                right_earth=_right_from_legs(refs.joints, axes, alignment.still))
+        ref_alignment = realign(body, refs.joints) if refs.own_alignment else alignment
         ref_segs = segment_orientations(refs.joints, ref_alignment)
         ref_angles = joint_angles(ref_segs)
         joint_agr, joint_pts = _joint_agreement(angles, ref_angles, strides)
@@ -399,8 +313,8 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
         trajectories={seg: trajectory_points(q) for seg, q in quats.items()},
         quality={seg: replace(_quality(recording.modules[seg], e, settings.mag_norm_tolerance > 0),
                               hinge_heading_deviation_deg=deviation.get(seg),
-                              heading_check=checks.get(seg), flexion_axis=axes.get(seg),
-                              alignment_note=own_window.get(seg),
+                              heading_check=body.checks.get(seg), flexion_axis=axes.get(seg),
+                              alignment_note=body.own_window.get(seg),
                               orientation_source="vendor" if seg in vendor else "fusion")
                  for seg, e in estimates.items()},
         alignment=alignment,
@@ -425,34 +339,6 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
             ("constraint_knee_angles", constraint_3d)) if series},
         gap_spans_s=merge_spans(sp for e in estimates.values() for sp in gap_spans(e.gaps)),
     )
-
-
-def _label(recording: Recording, seg: str) -> str:
-    sig = recording.modules.get(seg)
-    name = seg.replace("_", " ").capitalize()
-    return f"{name} ({sig.module})" if sig is not None and sig.module != seg else name
-
-
-def _moving(pelvis: ModuleSignals) -> np.ndarray:
-    """Samples outside the pelvis' rests: the walk (and turns), where the legs swing."""
-    gyr, acc = pelvis.gyro_rates(), pelvis.specific_force()
-    if gyr is None or acc is None or pelvis.n_samples < 2:
-        return np.zeros(pelvis.n_samples, bool)
-    return ~still_mask(gyr, acc, pelvis.time_s, gyr_valid=pelvis.gyr_valid,
-                       acc_valid=pelvis.acc_valid)
-
-
-def _right_from_legs(quats: Mapping[str, FloatArray], axes: Mapping[str, SegmentAxis],
-                     still: tuple[int, int]) -> FloatArray | None:
-    """The body's right (ENU) at the still window from the legs' signed flexion axes, or None
-    with fewer than two legs' worth (two segments)."""
-    z = [lateral_heading(quats[s][still[0]:still[1]], a.axis).sum()
-         for s, a in axes.items() if s in quats]
-    if len(z) < 2:
-        return None
-    units = [v / abs(v) for v in z if abs(v) > 0]
-    m = complex(np.sum(units)) if units else 0j
-    return None if abs(m) < 1e-6 else np.array([m.real, m.imag, 0.0]) / abs(m)
 
 
 def _knee_axes(recording: Recording, axes: Mapping[str, SegmentAxis],
@@ -487,15 +373,6 @@ def _both(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
     return a if b is None else a & b
 
 
-def _replaced_note(recording: Recording, seg: str, chk: HeadingCheck) -> str:
-    parts = ", ".join(f"{abs(d):.0f}° from the {n.replace('_', ' ')}"
-                      for n, d in chk.deviation_deg.items() if np.isfinite(d))
-    ref = (chk.reference or "").replace("_", " ")
-    return (f"{_label(recording, seg)}: its magnetometer heading contradicts the body "
-            f"({parts}): its joints use the heading the {ref} and their joint constraint "
-            "give")
-
-
 def _still_periods(recording: Recording) -> tuple[tuple[float, float], ...]:
     """Rest intervals of the pelvis (the body is still when the pelvis is), in seconds."""
     sig = recording.modules.get("pelvis")
@@ -506,55 +383,6 @@ def _still_periods(recording: Recording) -> tuple[tuple[float, float], ...]:
     runs = detect_still(gyr, acc, sig.time_s, gyr_valid=sig.gyr_valid, acc_valid=sig.acc_valid)
     t = sig.time_s
     return tuple((float(t[a]), float(t[b - 1])) for a, b in runs)
-
-
-@dataclass(frozen=True)
-class _References:
-    """The recording's reference (DMP or vendor filter), per fused module, invalid samples NaN.
-
-    - ``joints``: what the reference's joint angles and 3D ghost come from. A 6-axis
-      reference (the DMP has no magnetometer: arbitrary heading per module) is turned onto our
-      heading by one constant rotation about the vertical over the module's still period, so
-      it shares our sensor-to-segment alignment; a reference with its own heading (the Xsens
-      filter) is kept as it is and aligned on its own orientations (``own_alignment``).
-    - ``segments``: what the per-segment agreement compares. For a reference with its own
-      heading each module's constant heading offset to ours (its own heading reference,
-      e.g. 122° at the real neura-walk left shank) is removed first: it is not disagreement
-      about motion. ``offsets`` are those constants (deg), for the panel to say so.
-    """
-
-    joints: dict[str, FloatArray]
-    segments: dict[str, FloatArray]
-    offsets: dict[str, float | None]
-    own_alignment: bool
-
-
-def _references(recording: Recording, estimates: Mapping[str, ModuleEstimate],
-                ours: Mapping[str, FloatArray],
-                windows: Mapping[str, tuple[int, int]]) -> _References:
-    joints: dict[str, FloatArray] = {}
-    segments: dict[str, FloatArray] = {}
-    offsets: dict[str, float | None] = {}
-    own = recording.config.reference_has_magnetometer
-    for seg, est in estimates.items():
-        sig = recording.modules[seg]
-        if sig.ref_quat is None or sig.ref_valid is None:
-            continue
-        ref = np.where(sig.ref_valid[:, None], sig.ref_quat, np.nan)
-        offset = None
-        if not own:
-            span = est.still or windows.get(seg)
-            if span is not None:
-                ref, offset = align_heading(est.quat, ref, span)
-            joints[seg] = segments[seg] = ref
-        else:
-            joints[seg] = ref
-            try:
-                segments[seg], offset = align_heading(ours[seg], ref, (0, ref.shape[0]))
-            except ValueError:
-                segments[seg] = ref
-        offsets[seg] = offset
-    return _References(joints, segments, offsets, own)
 
 
 def _joint_agreement(angles: Mapping[str, FloatArray], ref_angles: Mapping[str, FloatArray],
