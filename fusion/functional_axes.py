@@ -26,8 +26,9 @@ Signs (an eigenvector has none), heading-free:
 - **foot** against its shank: the two sagittal rates correlate positively through the gait
   cycle (the foot follows the shank through swing; neura-walk 0.89–0.91).
 
-The inclination-only knee angle is also a magnetometer-free knee flexion that cannot drift
-(:func:`inclination_knee_flexion`): neura-walk right knee 3.2° RMSE against Vicon.
+(The difference of the two sagittal inclinations is itself a drift-free knee flexion —
+neura-walk 3.2° / 10.1° right / left against Vicon — but Seel's gyro-and-accelerometer angle
+about these axes does better, 2.6° / 8.4°, and is what the analysis uses.)
 """
 
 from __future__ import annotations
@@ -42,10 +43,9 @@ from fusion.rotations import FloatArray, quat_conjugate, rotate
 
 __all__ = [
     "MAX_PLANARITY",
-    "MIN_MOVING_S",
     "SegmentAxis",
     "inclination_axis",
-    "inclination_knee_flexion",
+    "knee_hinge_axes",
     "leg_axes",
     "sagittal_angle_deg",
     "up_in_sensor",
@@ -53,8 +53,6 @@ __all__ = [
 
 BoolArray = NDArray[np.bool_]
 
-#: Walking (s) the axis needs: several strides, so one odd step does not tilt it.
-MIN_MOVING_S: Final = 3.0
 #: An axis whose :attr:`SegmentAxis.planarity` exceeds this is not used: the segment's
 #: inclination did not turn about one axis (no walking, a rolling foot, a loose strap). The
 #: real walk's worst segment is 0.08, a standing sway with no walk is ≈ 1.
@@ -149,22 +147,6 @@ def _knee_angle(q_thigh: FloatArray, q_shank: FloatArray, j_thigh: FloatArray,
                 j_shank: FloatArray, still: tuple[int, int]) -> FloatArray:
     return (sagittal_angle_deg(q_thigh, j_thigh, _mean_up(q_thigh, still))
             - sagittal_angle_deg(q_shank, j_shank, _mean_up(q_shank, still)))
-
-
-def inclination_knee_flexion(q_thigh: FloatArray, q_shank: FloatArray, j_thigh: FloatArray,
-                             j_shank: FloatArray, still: tuple[int, int]) -> FloatArray:
-    """Knee flexion (deg, zero at the still pose) as the difference of the thigh's and the
-    shank's sagittal inclinations about their signed axes (pointing right): heading-free, so
-    no magnetometer enters, and drift-free, so it cannot run away (bounded by ±180°)."""
-    k = _knee_angle(q_thigh, q_shank, j_thigh, j_shank, still)
-    return np.asarray(k - np.nanmean(k[still[0]:still[1]]), dtype=np.float64)
-
-
-def _one_sided_score(k: FloatArray) -> tuple[float, float, float]:
-    """(minor excursion, low, high) of an angle's 2nd–98th percentiles around its zero."""
-    k = k[np.isfinite(k)]
-    lo, hi = np.percentile(k, [2.0, 98.0])
-    return float(min(abs(lo), abs(hi))), float(lo), float(hi)
 
 
 def _knee_signs(q_thigh: FloatArray, q_shank: FloatArray, j_thigh: FloatArray,
