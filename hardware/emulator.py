@@ -24,7 +24,11 @@ Faults (all randomness from one seed): ``garbage`` random bytes inserted per tra
 (between and inside frames, one in ten starting like a frame so false syncs are exercised),
 ``drop`` and ``bitflip`` probabilities per byte, ``stall_every_s``/``stall_s`` (the device keeps
 sampling but sends nothing: a sequence gap), ``disconnect_every_s``/``disconnect_s`` (the pty
-pair is closed mid-stream, the reader sees a hang-up, a new pair appears behind the same link).
+pair is closed mid-stream, the reader sees a hang-up, a new pair appears behind the same link,
+not before the unplug has lasted ``disconnect_s`` of real time; the device then goes on from
+that moment rather than bursting). Fault windows and ``duration_s`` are on the stream's own
+schedule (the frame's index over the frame rate), not the wall clock: on a busy machine the
+frames go out late, but the same frames meet the same faults.
 In API modes the faults hit the bytes of the PC-side radio's UART (after API packetisation).
 """
 
@@ -133,6 +137,7 @@ class Faults:
     stall_s: float = 0.5
     disconnect_every_s: float | None = None
     disconnect_s: float = 1.0
+    max_disconnects: int | None = None  # unplug this many times, then stay plugged in
 
     def __post_init__(self) -> None:
         for name in ("garbage", "drop", "bitflip"):
@@ -143,6 +148,8 @@ class Faults:
                               (self.disconnect_every_s, self.disconnect_s)):
             if every is not None and not 0 < length < every:
                 raise ValueError("a fault must last less than its period (0 < length < every)")
+        if self.max_disconnects is not None and self.max_disconnects < 0:
+            raise ValueError(f"max_disconnects must be ≥ 0, got {self.max_disconnects}")
 
     @staticmethod
     def _window(t: float, every: float | None, length: float) -> int | None:
@@ -156,7 +163,9 @@ class Faults:
         return self._window(t, self.stall_every_s, self.stall_s)
 
     def disconnect_window(self, t: float) -> int | None:
-        return self._window(t, self.disconnect_every_s, self.disconnect_s)
+        k = self._window(t, self.disconnect_every_s, self.disconnect_s)
+        return None if k is None or (self.max_disconnects is not None
+                                     and k > self.max_disconnects) else k
 
 
 @dataclass
@@ -258,8 +267,9 @@ class Emulator:
     ``hardware.device.device_stream`` into a pty, with the budget's timing and the faults.
 
     ``start()`` opens the pty and the link before returning and streams in a daemon thread;
-    ``run()`` streams in the calling thread. ``duration_s`` stops after that long (None: loop
-    forever). ``record_limit`` bounds :attr:`sent_frames` (oldest first out).
+    ``run()`` streams in the calling thread. ``duration_s`` stops after that much stream time
+    (``duration_s`` × frame rate data frames; None: loop forever). ``record_limit`` bounds
+    :attr:`sent_frames` (oldest first out).
     ``mag_disturbance``: a local magnetic field at one module of the default walk (what a
     steel frame or a magnet near a shank does to the live view).
     """
@@ -306,6 +316,7 @@ class Emulator:
         self._c = dict.fromkeys(
             (f.name for f in dataclasses.fields(EmulatorCounters)), 0)
         self._last_stall: int | None = None
+        self._unplugged_at: float | None = None  # wall time of the current unplug
         self.error: BaseException | None = None
 
     # -- public state --------------------------------------------------------------------
@@ -392,11 +403,15 @@ class Emulator:
         self._thread.start()
         return self
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop streaming, close the pty, remove the link (if still ours) and the registration."""
+    def halt(self, timeout: float = 5.0) -> None:
+        """Stop streaming but keep the pty open: a reader can still drain what was written."""
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop streaming, close the pty, remove the link (if still ours) and the registration."""
+        self.halt(timeout)
         self._cleanup()
 
     def wait(self, timeout: float | None = None) -> bool:
@@ -483,17 +498,23 @@ class Emulator:
             return not self._stop.wait(delay)
         return not self._stop.is_set()
 
-    def _faults_at(self, t_rel: float) -> str | None:
-        """Apply connect/disconnect transitions at stream time ``t_rel``; the active fault."""
-        if self.faults.disconnect_window(t_rel) is not None:
+    def _faults_at(self, t_stream: float) -> str | None:
+        """Apply connect/disconnect transitions at stream time ``t_stream``; the active fault.
+
+        Stream time is the schedule's (frame index / frame rate + the byte's offset on the
+        line), not the wall clock: a late thread on a busy machine sends late, but the same
+        frames fall in the same fault windows, so a run of ``duration_s`` always holds the
+        same faults."""
+        if self.faults.disconnect_window(t_stream) is not None:
             if self._master is not None:
                 self._disconnect()
+                self._unplugged_at = time.monotonic()
                 with self._lock:
                     self._c["disconnects"] += 1
             return "disconnect"
         if self._master is None:
-            self._connect()
-        win = self.faults.stall_window(t_rel)
+            self._replug()
+        win = self.faults.stall_window(t_stream)
         if win is not None:
             if win != self._last_stall:
                 self._last_stall = win
@@ -502,8 +523,18 @@ class Emulator:
             return "stall"
         return None
 
-    def _write_paced(self, data: bytes, start: float, t0: float) -> tuple[int, float]:
-        """Write ``data`` as a UART would deliver it from ``start``; (unwritten, t_done)."""
+    def _replug(self) -> None:
+        """A new pty pair behind the link, but not before the unplug has lasted ``disconnect_s``
+        of real time: a thread that was late would otherwise make it a blink no reader sees."""
+        if self._unplugged_at is not None:
+            self._sleep_until(self._unplugged_at + self.faults.disconnect_s)
+            self._unplugged_at = None
+        if not self._stop.is_set():
+            self._connect()
+
+    def _write_paced(self, data: bytes, start: float, t_stream: float) -> tuple[int, float]:
+        """Write ``data`` as a UART would deliver it from ``start`` (wall clock; the first byte
+        at stream time ``t_stream``); (unwritten, t_done)."""
         unwritten = 0
         t_done = time.monotonic()
         step = self.chunk_bytes
@@ -511,7 +542,7 @@ class Emulator:
             b = min(a + step, len(data))
             if not self._sleep_until(start + b / self.byte_rate):
                 return unwritten + len(data) - a, time.monotonic()
-            self._faults_at(time.monotonic() - t0)
+            self._faults_at(t_stream + b / self.byte_rate)
             master = self._master
             if master is None:  # disconnected mid-frame: the rest is lost
                 return unwritten + len(data) - a, time.monotonic()
@@ -533,34 +564,46 @@ class Emulator:
         first = next(frames, None)  # builds the recording's frames: not part of the timeline
         if first is None:
             return
-        t0 = time.monotonic() + 0.01
-        line_free = t0
+        t0 = time.monotonic() + 0.01  # wall time of stream time 0 (moved on by a re-plug)
+        line_free = t0  # wall time the line is free again
+        line_free_s = 0.0  # the same on the schedule (stream time)
         n_live = 0
+        t_stream = 0.0  # stream time of the current frame: the device's clock since the start
         for index, frame in enumerate(itertools.chain([first], frames)):
             if self._stop.is_set():
                 return
             if isinstance(frame, DataFrame):
-                due = t0 + n_live * period
+                t_stream = n_live * period
+                if self.duration_s is not None and t_stream >= self.duration_s:
+                    return
                 n_live += 1
+                due = t0 + t_stream
                 if not self._sleep_until(due):
                     return
             else:
                 due = time.monotonic()  # configuration: straight after the previous frame
-            now = time.monotonic()
-            if self.duration_s is not None and now - t0 >= self.duration_s:
-                return
             with self._lock:
                 self._c["frames_generated"] += 1
-            if self._faults_at(now - t0) is not None:
+            connections = self._c["connections"]
+            fault = self._faults_at(t_stream)
+            now = time.monotonic()
+            if self._c["connections"] != connections and now > due:
+                # re-plugged after holding the unplug: the device goes on from now, on time,
+                # instead of bursting what it sampled meanwhile (those frames were skipped)
+                t0, due = t0 + now - due, now
+            if fault is not None:
                 self._record(SentFrame(index, frame.seq, frame, None, skipped=True))
                 line_free = max(line_free, now)
+                line_free_s = max(line_free_s, t_stream)
                 continue
             data, inj = self._injector.apply(self._wire(frame))
             start = max(due, line_free)
             if now - start > 0.5:  # far behind (suspended?): resync instead of bursting
                 start = now
-            unwritten, t_done = self._write_paced(data, start, t0)
+            start_s = max(t_stream, line_free_s)
+            unwritten, t_done = self._write_paced(data, start, start_s)
             line_free = start + len(data) / self.byte_rate
+            line_free_s = start_s + len(data) / self.byte_rate
             with self._lock:
                 self._c["garbage_bytes"] += inj.garbage
                 self._c["dropped_bytes"] += inj.dropped

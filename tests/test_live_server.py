@@ -8,28 +8,57 @@ import asyncio
 import itertools
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import httpx
 import websockets
 from _server import ServerProcess, live_check_until
 
 from app.importers.session_format import import_session
 
 DISPLAY_HZ = 20
+SLOW_S = 0.4  # the slow client's pause before each acknowledgement
+SLOW_ROUNDS = 6
 
 
-async def _collect(url: str, headers: dict[str, str], seconds: float, pause_s: float
-                   ) -> list[dict[str, Any]]:
-    got: list[dict[str, Any]] = []
+async def _fast(url: str, headers: dict[str, str], enough: asyncio.Event
+                ) -> list[tuple[float, dict[str, Any]]]:
+    """Acknowledge each message at once until ``enough`` is set and ingestion has gone on
+    meanwhile (more frames fused than in the first message): (receipt time, message)."""
+    got: list[tuple[float, dict[str, Any]]] = []
+
+    def done() -> bool:
+        return enough.is_set() and got[-1][1]["frames"] > got[0][1]["frames"]
+
     async with websockets.connect(url, additional_headers=headers) as ws:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            got.append(json.loads(await ws.recv()))
-            if pause_s:
-                await asyncio.sleep(pause_s)  # a client on a slow link or a busy tablet
+        while not got or not done():
+            msg = json.loads(await ws.recv())
+            got.append((time.monotonic(), msg))
             await ws.send("ack")
     return got
+
+
+async def _slow(url: str, headers: dict[str, str], rounds: int
+                ) -> tuple[list[dict[str, Any]], list[float]]:
+    """A client on a slow link or a busy tablet: after each message it waits ``SLOW_S`` before
+    acknowledging, and nothing may arrive meanwhile (one message in flight). The messages and
+    the times the acknowledgements were sent."""
+    got: list[dict[str, Any]] = []
+    acked: list[float] = []
+    async with websockets.connect(url, additional_headers=headers) as ws:
+        for _ in range(rounds):
+            got.append(json.loads(await ws.recv()))
+            try:
+                extra = await asyncio.wait_for(ws.recv(), SLOW_S)
+            except TimeoutError:
+                pass
+            else:
+                raise AssertionError(f"a second message before the acknowledgement: {extra}")
+            acked.append(time.monotonic())
+            await ws.send("ack")
+    return got, acked
 
 
 async def _refused(url: str, headers: dict[str, str]) -> int:
@@ -42,11 +71,46 @@ async def _refused(url: str, headers: dict[str, str]) -> int:
 
 
 async def _two_clients(base: str, headers: dict[str, str]
-                       ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+                       ) -> tuple[list[tuple[float, dict[str, Any]]], list[dict[str, Any]],
+                                  list[float]]:
+    """A fast and a slow client side by side, until the slow one has done its rounds and the
+    fast one has seen ingestion go on (bounded: 120 s)."""
     url = f"{base}/api/live/ws?display_hz={DISPLAY_HZ}"
-    fast, slow = await asyncio.gather(_collect(url, headers, 3.0, 0.0),
-                                      _collect(url, headers, 3.0, 0.4))
-    return fast, slow
+    enough = asyncio.Event()
+    fast_task = asyncio.create_task(_fast(url, headers, enough))
+    try:
+        slow, acked = await asyncio.wait_for(_slow(url, headers, SLOW_ROUNDS), 120)
+    finally:
+        enough.set()
+    fast = await asyncio.wait_for(fast_task, 120)
+    return fast, slow, acked
+
+
+def wait_check(c: httpx.Client, until: Callable[[dict[str, Any]], bool],
+               timeout_s: float = 90.0) -> dict[str, Any]:
+    """Poll the pre-recording check until ``until(check)`` holds: that check (bounded)."""
+    deadline = time.monotonic() + timeout_s
+    check: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        r = c.get("/api/live/check")
+        assert r.status_code == 200, r.text
+        check = r.json()
+        if until(check):
+            return check
+        time.sleep(0.2)
+    raise AssertionError(f"the check never showed it: {check}")
+
+
+def wait_frames(c: httpx.Client, n: int, timeout_s: float = 60.0) -> int:
+    """Poll the live status until ``n`` frames were fused (bounded)."""
+    deadline = time.monotonic() + timeout_s
+    frames = 0
+    while time.monotonic() < deadline:
+        frames = c.get("/api/live/status").json()["frames"]
+        if frames >= n:
+            return int(frames)
+        time.sleep(0.1)
+    raise AssertionError(f"only {frames} live frames within {timeout_s} s")
 
 
 def test_live_capture_two_clients_then_kill_and_recover(tmp_path: Path) -> None:
@@ -58,22 +122,27 @@ def test_live_capture_two_clients_then_kill_and_recover(tmp_path: Path) -> None:
             assert r.status_code == 201, r.text
             sid = r.json()["session_id"]
             assert c.post("/api/live/start", json={}).status_code == 409  # one at a time
-            fast, slow = asyncio.run(_two_clients(srv.ws_url, srv.headers))
+            fast_timed, slow, acked = asyncio.run(_two_clients(srv.ws_url, srv.headers))
+            fast = [m for _, m in fast_timed]
             ws_url = f"{srv.ws_url}/api/live/ws?display_hz={DISPLAY_HZ}"
             for refused in ({}, {"Authorization": "Bearer not-a-token"}):  # no sign-in
                 assert asyncio.run(_refused(ws_url, refused)) == 403, refused
-            # the fast client received the display ticks in order; it misses one only when
-            # the server itself falls a tick behind (a loaded machine), never by protocol
+            # The protocol, which holds however busy the machine is (how many display ticks
+            # a client gets in a given time is the machine's speed, not the protocol's):
+            # in order, each client's display ticks strictly increase
             ticks = [m["display_tick"] for m in fast]
-            assert all(b > a for a, b in itertools.pairwise(ticks))
-            missed = sum(b - a - 1 for a, b in itertools.pairwise(ticks))
-            assert missed <= max(1, 0.03 * len(ticks)), ticks
-            assert len(ticks) >= 0.8 * 3.0 * DISPLAY_HZ
-            # the slow one skipped ticks but always got the newest state, not a backlog
+            assert len(ticks) >= 2 and all(b > a for a, b in itertools.pairwise(ticks))
             slow_ticks = [m["display_tick"] for m in slow]
-            assert len(slow_ticks) < len(ticks) / 2
-            assert all(b - a > 1 for a, b in itertools.pairwise(slow_ticks))
-            assert slow_ticks[-1] >= ticks[-1] - 2 * DISPLAY_HZ * 0.4
+            assert all(b > a for a, b in itertools.pairwise(slow_ticks))
+            # one in flight: nothing reached the slow client before it acknowledged (in
+            # _slow), so after each pause it skipped the ticks of that pause, no backlog
+            assert all(b - a >= SLOW_S * DISPLAY_HZ for a, b in itertools.pairwise(slow_ticks))
+            # the newest state: what the slow client got after acknowledging is no older than
+            # anything the fast client had received before that acknowledgement (the fused
+            # state's tick is the server's; display ticks count per connection)
+            for msg, t_ack in zip(slow[1:], acked, strict=False):
+                before = [m["tick"] for t, m in fast_timed if t < t_ack]
+                assert msg["tick"] >= max(before, default=0), (msg["tick"], before[-3:])
             assert fast[-1]["frames"] > fast[0]["frames"]  # ingestion went on
             assert fast[-1]["link"]["state"] == "open"
             status = c.get("/api/live/status").json()
@@ -106,13 +175,14 @@ def test_live_stop_makes_an_analysed_session(tmp_path: Path) -> None:
             assert c.put(f"/api/modules/{code}/calibration", json=rec.to_dict()).status_code \
                 == 200
         sid = c.post("/api/live/start", json={}).json()["session_id"]
-        deadline = time.monotonic() + 10
-        while c.get("/api/live/status").json()["frames"] < 80 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        check = c.get("/api/live/check").json()
+        # the emulated subject walks a loop (stand, ten steps, stand), started with the server:
+        # the check is for a subject standing, so wait for the stand, wherever the loop is
+        check = wait_check(c, lambda ch: len(ch["modules"]) == 7
+                           and all(m["still"] for m in ch["modules"].values()))
         assert set(check["modules"]) == {"pelvis", "left_thigh", "left_shank", "left_foot",
                                          "right_thigh", "right_shank", "right_foot"}
-        assert all(abs(m["gravity_m_s2"] - 9.81) < 3 for m in check["modules"].values())
+        assert all(abs(m["gravity_m_s2"] - 9.81) < 0.5 for m in check["modules"].values())
+        assert not [p for p in check["problems"] if "gravity" in p], check["problems"]
         assert check["link"]["state"] == "open" and isinstance(check["problems"], list)
         assert all(m["field_check"] == [] for m in check["modules"].values())  # same field
         assert c.post("/api/live/stop").json()["session_id"] == sid
@@ -135,7 +205,7 @@ def test_a_device_full_rate_recording_attaches_to_its_live_session(tmp_path: Pat
 
     with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
         sid = c.post("/api/live/start", json={}).json()["session_id"]
-        time.sleep(2.0)
+        wait_frames(c, 80)
         c.post("/api/live/stop")
         assert wait_ready(c, sid)["state"] == "ready"
         rec = synthetic.walk(seed=0, profile="clean").recording
@@ -175,8 +245,7 @@ def test_guided_figure_eight_calibration_through_the_live_link(tmp_path: Path) -
             assert c.post("/api/live/start", json={}).status_code == 201
             assert c.get("/api/live/calibration").status_code == 409  # none started
             assert c.post("/api/live/calibration", json={"module": "M9"}).status_code == 422
-            time.sleep(1.0)
-            check = c.get("/api/live/check").json()
+            check = wait_check(c, lambda ch: "left_shank" in ch["modules"])
             assert check["modules"]["left_shank"]["calibration"] == "missing"
             assert c.post("/api/live/calibration", json={"module": "M3"}).status_code == 201
             busy = c.post("/api/live/calibration", json={"module": "M4"})  # a second tab

@@ -56,14 +56,18 @@ class Session:
 
 
 def run_session(tmp_path: Path, mode: Mode, faults: Faults | None = None, seconds: float = 2.0,
-                seed: int = 1) -> Session:
-    """Emulate ``seconds`` of streaming, read it all through a SerialLink, stop both cleanly.
+                seed: int = 1, until: Callable[[Emulator, list[Frame]], bool] | None = None,
+                timeout_s: float = 60.0) -> Session:
+    """Emulate ``seconds`` of stream time (the emulator's schedule: ``seconds`` × frame rate
+    frames, however late a busy machine sends them), read it all through a SerialLink, stop
+    both cleanly. With ``until``: stream until ``until(emulator, frames so far)`` holds (an
+    AssertionError if not within ``timeout_s``), then stop the emulator.
 
     The link is open before the first byte is sent, and stopped only once every byte the
     emulator wrote has been read, so in the fault-free case nothing may be missing at all.
     """
     emu = Emulator(mode=mode, seed=seed, link=tmp_path / "emu", faults=faults,
-                   duration_s=seconds)
+                   duration_s=None if until else seconds)
     capture = tmp_path / "session.cap"
     link = SerialLink(emu.path, mode=mode, capture_path=capture, reopen_backoff=(0.05, 0.2))
     frames: list[Frame] = []
@@ -72,13 +76,18 @@ def run_session(tmp_path: Path, mode: Mode, faults: Faults | None = None, second
         link.start()
         assert wait_for(lambda: link.state == "open", 5.0), link.stats()
         emu.start()
-        end = time.monotonic() + seconds + 10.0
+        end = time.monotonic() + timeout_s
         while not emu.wait(0) and time.monotonic() < end:
             frames += link.read_frames(0.05)
+            if until is not None and until(emu, frames):
+                break
+        else:
+            assert until is None, f"never happened: {emu.counters()}, {link.stats()}"
+        emu.halt()  # the pty stays open until the link has read every byte
         assert emu.wait(1.0), "emulator did not finish"
         assert emu.error is None, emu.error
         written = emu.counters().bytes_written
-        wait_for(lambda: link.stats().bytes_total >= written, 1.0)  # short if bytes were lost
+        wait_for(lambda: link.stats().bytes_total >= written, 5.0)  # short if bytes were lost
         frames += link.read_frames(0.05)
     finally:
         link.stop()
@@ -223,8 +232,21 @@ def test_stall_keeps_the_link_open(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("mode", ["at", "api2"])
 def test_disconnect_reconnects_through_the_link_path(tmp_path: Path, mode: Mode) -> None:
-    s = run_session(tmp_path, mode, Faults(disconnect_every_s=0.8, disconnect_s=0.3),
-                    seconds=2.2)
+    def third_connection_delivered(emu: Emulator, frames: list[Frame]) -> bool:
+        """The second unplug is over and ≥ 5 frames sent after it were decoded."""
+        if emu.counters().connections < 3:
+            return False
+        sent = emu.sent_frames
+        replugged = max(r.index for r in sent if r.skipped)
+        after = {r.seq for r in sent if r.index > replugged}
+        return sum(f.seq in after for f in frames) >= 5
+
+    # two unplugs (stream time 0.8 … 1.1 s and 1.6 … 1.9 s), then streaming until the third
+    # connection has delivered: however late a busy machine runs either side, never a count
+    # of what happened within a fixed time
+    s = run_session(tmp_path, mode, Faults(disconnect_every_s=0.8, disconnect_s=0.3,
+                                           max_disconnects=2),
+                    until=third_connection_delivered)
     check_common(s, every_byte=False)
     decoded, intact = decoded_and_intact(s)
     c, st = s.counters, s.stats
