@@ -193,6 +193,31 @@ def _image(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
+def _changed(a: np.ndarray, b: np.ndarray) -> float:
+    """The share of pixels that differ visibly between two pictures of the 3D view."""
+    return float((np.abs(a - b).max(axis=2) > 40).mean())
+
+
+def _drawn(img: np.ndarray) -> bool:
+    """The body is in the picture: its segments are coloured (left blue, right red), the
+    empty scene (background, grid) is grey."""
+    return float((img.max(axis=2) - img.min(axis=2) > 80).mean()) > 0.01  # the body: ≈ 3 %
+
+
+def _picture_until(shoot: Any, ok: Any, what: str, timeout_s: float = 60.0) -> np.ndarray:
+    """Pictures every 0.3 s until ``ok(picture, previous)`` holds (the model has been posed
+    and drawn however busy the machine is): that picture; AssertionError with ``what``."""
+    deadline = time.monotonic() + timeout_s
+    prev = shoot()
+    while True:
+        time.sleep(0.3)
+        img = shoot()
+        if ok(img, prev):
+            return img  # type: ignore[no-any-return]
+        assert time.monotonic() < deadline, what
+        prev = img
+
+
 def test_webgl_works_with_the_closed_network_flags(page: Page, server: Any) -> None:
     srv, _ = server
     page.goto(srv.url + "/")
@@ -270,32 +295,45 @@ def test_session_view_plots_have_data_and_the_3d_model_follows_the_scrubber(
     expect(page.locator("#quality-summary")).to_contain_text("knee heading: agrees with the hinge")
     frame = page.frame_locator("#viewer-frame")
     expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
-    page.wait_for_timeout(2000)  # the scene replays, the first pose arrives
     scrubber = page.locator("#scrubber")
     viewer = page.locator("#viewer-frame")
 
-    def scrub_to(t: float) -> np.ndarray:
-        scrubber.evaluate("(el, v) => { el.value = v; "
-                          "el.dispatchEvent(new Event('input', {bubbles: true})); }", t)
-        page.wait_for_timeout(1200)
+    def shoot() -> np.ndarray:
         return _image(viewer.screenshot())
 
-    at_still = scrub_to(1.0)
-    mid_swing = scrub_to(6.0)
-    again_still = scrub_to(1.0)
-    changed = np.abs(at_still - mid_swing).max(axis=2) > 40
-    unchanged = np.abs(at_still - again_still).max(axis=2) > 40
-    print(f"\n3D view pixels changed by scrubbing 1 s → 6 s: {changed.mean() * 100:.2f} %; "
-          f"back at 1 s vs first look: {unchanged.mean() * 100:.2f} %")
-    assert changed.mean() > 0.005, "the model did not move when the scrubber moved"
-    assert unchanged.mean() < changed.mean() / 5, "the same time did not give the same pose"
+    def scrub_to(t: float) -> None:
+        scrubber.evaluate("(el, v) => { el.value = v; "
+                          "el.dispatchEvent(new Event('input', {bubbles: true})); }", t)
+
+    def settled(img: np.ndarray, prev: np.ndarray) -> bool:
+        return _changed(img, prev) == 0.0
+
+    # each picture is taken once the view shows what is asked (polled, bounded), not after
+    # a fixed wait that a busy machine may not honour
+    scrub_to(1.0)
+    at_still = _picture_until(
+        shoot, lambda img, prev: _drawn(img) and settled(img, prev),
+        "the 3D view never showed the body at 1 s")
+    scrub_to(6.0)
+    mid_swing = _picture_until(
+        shoot, lambda img, prev: _changed(img, at_still) > 0.005 and settled(img, prev),
+        "the model did not move when the scrubber moved")
+    changed = _changed(at_still, mid_swing)
+    scrub_to(1.0)
+    again_still = _picture_until(
+        shoot, lambda img, prev: _changed(img, at_still) < changed / 5 and settled(img, prev),
+        "the same time did not give the same pose")
+    print(f"\n3D view pixels changed by scrubbing 1 s → 6 s: {changed * 100:.2f} %; "
+          f"back at 1 s vs first look: {_changed(at_still, again_still) * 100:.2f} %")
     # the layers: reference ghost, sensor axes, Eq. 11 trails — each changes the picture
-    before = scrub_to(6.0)
+    scrub_to(6.0)
+    before = _picture_until(
+        shoot, lambda img, prev: _changed(img, mid_swing) < changed / 5 and settled(img, prev),
+        "the model did not return to 6 s")
     for toggle in ("#toggle-ghost", "#toggle-axes", "#toggle-trails"):
         page.check(toggle)
-    page.wait_for_timeout(1500)
-    layered = _image(viewer.screenshot())
-    assert (np.abs(layered - before).max(axis=2) > 40).mean() > 0.002, "toggles had no effect"
+    _picture_until(shoot, lambda img, prev: _changed(img, before) > 0.002 and settled(img, prev),
+                   "toggles had no effect")
     _shot(page, shots, "overview-layers")
     for toggle in ("#toggle-ghost", "#toggle-axes", "#toggle-trails"):
         page.uncheck(toggle)
@@ -322,10 +360,14 @@ def test_segments_tab_has_21_euler_plots_with_the_reference(page: Page, server: 
     # linked zoom: one plot's x range is every plot's
     page.evaluate("""() => { const el = document.querySelector('.euler-plot');
         Plotly.relayout(el, {'xaxis.range': [4, 6]}); }""")
-    page.wait_for_timeout(800)
-    ranges = page.eval_on_selector_all(
-        ".euler-plot", "els => els.map(e => (e.layout.xaxis.range || []).map(Number))")
-    assert all(r == pytest.approx([4, 6], abs=1e-6) for r in ranges), ranges[:3]
+    deadline = time.monotonic() + 30
+    while True:  # the other plots follow when the page has handled the event
+        ranges = page.eval_on_selector_all(
+            ".euler-plot", "els => els.map(e => (e.layout.xaxis.range || []).map(Number))")
+        if all(r == pytest.approx([4, 6], abs=1e-6) for r in ranges):
+            break
+        assert time.monotonic() < deadline, ranges[:3]
+        page.wait_for_timeout(100)
     _shot(page, shots, "segments-zoomed")
 
 
@@ -380,12 +422,16 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
     expect(page.frame_locator("#viewer-frame").locator("canvas").first).to_be_visible(
         timeout=30_000)
     expect(page.locator("#live-check")).to_contain_text("M7", timeout=10_000)
-    page.wait_for_timeout(12_000)  # the emulated subject's next stand aligns the chain
+    deadline = time.monotonic() + 90  # the emulated subject's next stand aligns the chain
+    while max(_points(page, ".live-plot") or [0]) == 0:
+        assert time.monotonic() < deadline, "no joint angles after a stand"
+        page.wait_for_timeout(250)
     _shot(page, shots, "live")
-    assert max(_points(page, ".live-plot") or [0]) > 0, "no joint angles after a stand"
     first = newest_plotted_s()
-    page.wait_for_timeout(1500)
-    assert newest_plotted_s() > first + 0.5, "the rolling plots do not advance"
+    deadline = time.monotonic() + 30
+    while newest_plotted_s() <= first + 0.5:
+        assert time.monotonic() < deadline, "the rolling plots do not advance"
+        page.wait_for_timeout(250)
     # after a few seconds of walking the knees also get their hinge-heading lines (green),
     # the other joints never do
     for knee in ("left_knee", "right_knee"):

@@ -221,15 +221,17 @@ def test_revoking_a_live_link_cuts_its_stream_and_3d_view_at_once(shared: Shared
 
 def test_an_expiring_link_is_cut_when_it_expires(shared: Shared) -> None:
     srv, a = shared.srv, shared.ids["SH-A"]
+    lifetime_s = 6.0  # room for opening the viewer first on a busy machine
+    before = time.monotonic()
     with srv.client() as c:
-        _, token = _link(c, a, hours=3.0 / 3600)
+        _, token = _link(c, a, hours=lifetime_s / 3600)
+    made = time.monotonic()  # it expires between before + lifetime_s and made + lifetime_s
     with srv.client(token) as r:
         viewer = r.post(f"/api/sessions/{a}/viewer")
         assert viewer.status_code == 201
     v = viewer.json()
 
     async def hold() -> tuple[int | None, float]:
-        t0 = time.monotonic()
         async with websockets.connect(srv.ws_url + v["control"], origin=srv.url,  # type: ignore[arg-type]
                                       additional_headers=_bearer(token)) as ctl:
             try:
@@ -238,10 +240,13 @@ def test_an_expiring_link_is_cut_when_it_expires(shared: Shared) -> None:
                     await ctl.recv()
                     await asyncio.sleep(0.2)
             except websockets.ConnectionClosed as e:
-                return (e.rcvd.code if e.rcvd else None), time.monotonic() - t0
+                return (e.rcvd.code if e.rcvd else None), time.monotonic()
 
-    code, after = asyncio.run(asyncio.wait_for(hold(), 20))
-    assert code == REVOKED and 2.0 < after < 7.0, (code, after)
+    code, closed = asyncio.run(asyncio.wait_for(hold(), 30))
+    # never before it expired; within the sweeper's 2 s after (+ 2 s for a busy machine)
+    assert code == REVOKED, code
+    assert before + lifetime_s <= closed <= made + lifetime_s + 2.0 + 2.0, (
+        closed - before, closed - made)
     with srv.client(token) as r:
         expired = r.get(f"/api/sessions/{a}")
         assert expired.status_code == 401
