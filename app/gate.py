@@ -1,12 +1,14 @@
 """The door before the doors: an HTTP request to a private route with no valid credential is
-answered 401 before a byte of its body is read, and a JSON body is capped.
+answered 401 before a byte of its body is read, and every body but an upload's is capped.
 
 FastAPI reads (and parses) a route's JSON body before it resolves the route's dependencies,
 so without this an anonymous client could make the server swallow a 200 MB body before it
 hears 401. Here the credential is resolved once (in a thread: it is a database lookup) and
 left in the request's state for :func:`app.auth.current_principal`, which still decides
-roles, CSRF and Origin. Bodies other than multipart uploads (which stream to disk under their
-own limit) stop at :data:`MAX_JSON_BYTES`: this API's JSON inputs are a few kilobytes.
+roles, CSRF and Origin. Every body stops at :data:`MAX_JSON_BYTES` (this API's JSON inputs are
+a few kilobytes) — by the route, never by the Content-Type a client chooses: only the routes
+of :data:`app.upload.UPLOAD_ROUTES` stream their body to disk under their own limit. (A cap
+that multipart skipped let a stranger make the server buffer 600 MiB at the sign-in door.)
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.auth import CREDENTIAL_INVALID, UNAUTHENTICATED, is_public_path, presented_token
 from app.credentials import resolve
+from app.upload import is_upload_path
 
 __all__ = ["MAX_JSON_BYTES", "CredentialGate"]
 
@@ -58,8 +61,7 @@ class CredentialGate:
                     await _error(send, 401, "credential_invalid", CREDENTIAL_INVALID)
                     return
                 scope.setdefault("state", {})[STATE_KEY] = (token, info)
-        ctype = headers.get("content-type", "")
-        if ctype.startswith("multipart/form-data"):
+        if is_upload_path(scope["method"], scope["path"]):  # streamed under its own limit
             await self.app(scope, receive, send)
             return
         length = headers.get("content-length")

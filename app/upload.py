@@ -4,10 +4,15 @@ Starlette's ``request.form()`` spools the whole body before anyone can check its
 the system temp directory. Here the ASGI body stream is counted chunk by chunk (the limit
 trips on the first byte past it, the client gets 413 and the partial files are deleted) and
 file parts are written straight into the data directory's temp area.
+
+Only the routes in :data:`UPLOAD_ROUTES` take such a body: the credential gate
+(``app.gate``) lets a body past its 1 MiB cap only for them, whatever the Content-Type, and
+:func:`read_multipart` refuses to run on any other route, so the two cannot drift apart.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +22,22 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from app.errors import ApiError
 from app.storage import ArtifactStore
 
-__all__ = ["UploadedFile", "UploadedForm", "read_multipart"]
+__all__ = ["UPLOAD_ROUTES", "UploadedFile", "UploadedForm", "is_upload_path",
+           "read_multipart"]
+
+#: (method, path) of every route whose body is an upload streamed by :func:`read_multipart`
+#: under ``Settings.max_upload_bytes``; every other body is capped by ``app.gate``
+UPLOAD_ROUTES: frozenset[tuple[str, str]] = frozenset({
+    ("POST", "/api/sessions"), ("POST", "/api/sessions/inspect"),
+    ("POST", "/api/sessions/{session_id}/attach"),
+})
+_UPLOAD_PATTERNS = tuple((m, re.compile("^" + re.sub(r"\{\w+\}", "[^/]+", p) + "$"))
+                         for m, p in UPLOAD_ROUTES)
+
+
+def is_upload_path(method: str, path: str) -> bool:
+    """Whether a concrete request hits one of :data:`UPLOAD_ROUTES`."""
+    return any(m == method and rx.match(path) for m, rx in _UPLOAD_PATTERNS)
 
 
 @dataclass
@@ -105,6 +125,10 @@ class _Collector:
 async def read_multipart(request: Request, store: ArtifactStore, max_bytes: int
                          ) -> UploadedForm:
     """Parse a ``multipart/form-data`` body as it streams in; 413 past ``max_bytes``."""
+    route = getattr(request.scope.get("route"), "path", None)
+    if (request.method, route) not in UPLOAD_ROUTES:  # the gate would have capped its body
+        raise RuntimeError(f"{request.method} {route} reads an upload but is not in "
+                           "app.upload.UPLOAD_ROUTES")
     ctype, opts = parse_options_header(request.headers.get("content-type", ""))
     boundary = opts.get(b"boundary")
     if ctype != b"multipart/form-data" or not boundary:

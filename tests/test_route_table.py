@@ -31,6 +31,7 @@ from fastapi.routing import APIRoute, APIWebSocketRoute, iter_route_contexts
 from app.auth import PUBLIC_ROUTES, is_public_path
 from app.main import create_app
 from app.settings import Settings
+from app.upload import UPLOAD_ROUTES
 
 #: bodies for routes whose input is validated before the route can refuse (a 422 would hide
 #: whether the door is shut); everything else gets ``{}``
@@ -240,3 +241,31 @@ def test_the_owner_gets_through_the_same_doors(world: World) -> None:
                      f"/api/sessions/{a}/export/angles.csv", "/api/sessions", "/api/users",
                      f"/api/subjects/{world.fill['subject_id']}"):
             assert c.get(path).status_code == 200, path
+
+
+def test_no_door_but_an_upload_takes_a_body_over_the_cap(routes: list[Door], world: World
+                                                         ) -> None:
+    """A 2 MiB multipart body — the Content-Type that once skipped the cap — to every HTTP
+    route but the uploads (``app.upload.UPLOAD_ROUTES``), with a credential that gets past
+    the gate: 413 before the route runs (last in this file: on a server without the cap the
+    DELETEs would act)."""
+    http = {(d.method, d.path) for d in routes if d.kind == "http"}
+    assert UPLOAD_ROUTES <= http, "UPLOAD_ROUTES names a route that does not exist"
+    token = world.srv.token_for(world.srv.username or "", world.srv.password or "")
+    boundary = "routetableboundary"
+    body = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; "
+            f"filename=\"x.bin\"\r\n\r\n").encode() + b"x" * (2 << 20) + \
+        f"\r\n--{boundary}--\r\n".encode()
+    tried = 0
+    for door in routes:
+        if door.kind != "http" or (door.method, door.path) in UPLOAD_ROUTES:
+            continue
+        headers = {"Content-Type": f"multipart/form-data; boundary={boundary}"}
+        if not door.public:
+            headers["Authorization"] = f"Bearer {token}"
+        r = httpx.request(door.method, world.srv.url + _url(door, world.fill), content=body,
+                          headers=headers, timeout=30)
+        assert r.status_code == 413, f"{door}: {r.status_code} {r.text[:200]}"
+        assert r.json()["error"]["code"] == "body_too_large", door
+        tried += 1
+    assert tried > 40
