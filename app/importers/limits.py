@@ -29,7 +29,13 @@ MAX_ABS_MAG_UT: Final = 5000.0
 MAX_GARBAGE_FRACTION: Final = 0.5
 #: Bytes of a capture decoded in each XBee mode to detect the mode.
 CAPTURE_DETECT_BYTES: Final = 256 * 1024
-#: Largest uncompressed size of a session export's members (zip-bomb guard).
+#: Largest uncompressed size of a session export: all its members together, and all the
+#: arrays of its npz together (zip-bomb guard; two hours of seven modules at 200 Hz with every
+#: channel is 1.9 GB). One budget for the whole archive, not per member: a per-member limit
+#: let three 1 GiB members of zeros in a 4.8 MB file through.
 MAX_SESSION_UNCOMPRESSED_BYTES: Final = 2 << 30
+#: Bytes inflated at a time when an archive member is read: whatever its directory entry says,
+#: no read inflates more than this before the budget is counted.
+ARCHIVE_READ_CHUNK_BYTES: Final = 1 << 20
 #: Most files in one Xsens upload (seven sensors plus spares and the mapping XML).
 MAX_XSENS_FILES: Final = 16

@@ -19,7 +19,11 @@ error instead of a silently different analysis. Layout (format version 1)::
 Metadata is stored as JSON (numpy values become numbers and lists, tuples lists, NaN null).
 :func:`import_session` verifies the format name and version, that every member listed is
 present with its size and SHA-256, and every array's dtype and shape, before building the
-:class:`~fusion.recording.Recording`; failures are :class:`ImportFormatError`.
+:class:`~fusion.recording.Recording`; failures are :class:`ImportFormatError`. The archive's
+members share one uncompressed budget (:data:`~app.importers.limits.
+MAX_SESSION_UNCOMPRESSED_BYTES`): their sizes in the central directory are added up before
+anything is inflated, and the bytes are counted again as they are inflated, a chunk at a time,
+so a directory entry that lies about a size costs no more than the budget.
 """
 
 from __future__ import annotations
@@ -38,7 +42,11 @@ from typing import Any, Final
 import numpy as np
 
 from app.importers.errors import ImportFormatError, to_jsonable
-from app.importers.limits import MAX_MODULES, MAX_SESSION_UNCOMPRESSED_BYTES
+from app.importers.limits import (
+    ARCHIVE_READ_CHUNK_BYTES,
+    MAX_MODULES,
+    MAX_SESSION_UNCOMPRESSED_BYTES,
+)
 from fusion.recording import ModuleSignals, Recording, SensorConfig
 
 __all__ = ["MANIFEST", "RECORDING_MEMBER", "SESSION_FORMAT", "SESSION_FORMAT_VERSION",
@@ -104,24 +112,49 @@ def export_session(recording: Recording, metadata: Mapping[str, Any]) -> bytes:
     return out.getvalue()
 
 
-def _read_member(z: zipfile.ZipFile, name: str, path: str) -> bytes:
+class _Budget:
+    """What is left of the archive's uncompressed budget; every inflated byte is taken."""
+
+    def __init__(self, z: zipfile.ZipFile, path: str) -> None:
+        declared = sum(i.file_size for i in z.infolist())
+        if declared > MAX_SESSION_UNCOMPRESSED_BYTES:
+            raise ImportFormatError(f"the archive's members add up to {declared} bytes "
+                                    f"uncompressed, over the limit of "
+                                    f"{MAX_SESSION_UNCOMPRESSED_BYTES} for a session export",
+                                    path=path)
+        self.left, self.path = MAX_SESSION_UNCOMPRESSED_BYTES, path
+
+    def take(self, name: str, n: int) -> None:
+        self.left -= n
+        if self.left < 0:
+            raise ImportFormatError(f"member {name!r} inflates past the limit of "
+                                    f"{MAX_SESSION_UNCOMPRESSED_BYTES} uncompressed bytes for "
+                                    "a session export (its directory entry understates it)",
+                                    path=self.path)
+
+
+def _read_member(z: zipfile.ZipFile, name: str, path: str, budget: _Budget) -> bytes:
     try:
         info = z.getinfo(name)
     except KeyError:
         raise ImportFormatError(f"missing member {name!r}: not a complete gaitdash session "
                                 "export", path=path) from None
-    if info.file_size > MAX_SESSION_UNCOMPRESSED_BYTES:
-        raise ImportFormatError(f"member {name!r} is {info.file_size} bytes uncompressed, over "
-                                f"the limit of {MAX_SESSION_UNCOMPRESSED_BYTES}", path=path)
+    out = io.BytesIO()
     try:
-        return z.read(name)
+        with z.open(info) as f:
+            while chunk := f.read(ARCHIVE_READ_CHUNK_BYTES):  # never inflates more at once
+                budget.take(name, len(chunk))
+                out.write(chunk)
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError,
             RuntimeError, ValueError, struct.error) as exc:  # shifted offsets: ValueError
+        if isinstance(exc, ImportFormatError):
+            raise
         raise ImportFormatError(f"member {name!r} is corrupt ({exc})", path=path) from exc
+    return out.getvalue()
 
 
-def _manifest(z: zipfile.ZipFile, path: str) -> dict[str, Any]:
-    raw = _read_member(z, MANIFEST, path)
+def _manifest(z: zipfile.ZipFile, path: str, budget: _Budget) -> dict[str, Any]:
+    raw = _read_member(z, MANIFEST, path, budget)
     try:
         m = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as exc:
@@ -203,13 +236,14 @@ def import_session(data: bytes, *, filename: str = "<session>"
         raise ImportFormatError(f"not a valid zip archive, corrupt or truncated ({exc})",
                                 path=path) from exc
     with z:
-        m = _manifest(z, path)
+        budget = _Budget(z, path)
+        m = _manifest(z, path, budget)
         members = m["members"]
         if RECORDING_MEMBER not in members:
             raise ImportFormatError(f"{MANIFEST} does not list {RECORDING_MEMBER!r}", path=path)
         blobs: dict[str, bytes] = {}
         for name, meta in members.items():
-            blob = _read_member(z, str(name), path)
+            blob = _read_member(z, str(name), path, budget)
             if not isinstance(meta, dict) or "sha256" not in meta:
                 raise ImportFormatError(f"{MANIFEST}: no checksum for {name!r}", path=path)
             digest = hashlib.sha256(blob).hexdigest()
