@@ -7,6 +7,11 @@
 
 An unknown id is 404 for a clinician and 403 for a reviewer (who learns nothing about ids
 other than its own); a known session one may not use is 403.
+
+Subject codes are per account: a code names one of the principal's **own** subjects
+(:func:`own_subject`), never another clinician's — whose codes this principal may not even
+learn exist (a 409 "exists" for a code another account used was such an oracle, and an upload
+naming it was attached to their subject). Colleagues' subjects are reached by grant, by id.
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ from app.auth import Principal
 from app.errors import ApiError
 from app.models import Grant, Session, Subject
 
-__all__ = ["Need", "check_session", "granted", "visible_sessions", "visible_subjects"]
+__all__ = ["Need", "check_session", "granted", "own_subject", "own_subject_or_new",
+           "visible_sessions", "visible_subjects"]
 
 #: view: a reviewer may; use: owner and grantees (exports, markers); own: the owner only
 Need = Literal["view", "use", "own"]
@@ -50,6 +56,23 @@ def visible_subjects(who: Principal) -> Any:
     has_session = exists().where(Session.subject_id == Subject.id,
                                  or_(Session.owner == who.id, granted(who)))
     return or_(Subject.created_by == who.id, has_session)
+
+
+def own_subject(s: Any, owner_id: str, code: str) -> Subject | None:
+    """The subject ``owner_id`` named ``code``, if any (codes are per account)."""
+    return s.scalar(select(Subject).where(Subject.created_by == owner_id,
+                                          Subject.code == code))
+
+
+def own_subject_or_new(s: Any, owner_id: str, code: str) -> Subject:
+    """:func:`own_subject`, created (flushed) if ``owner_id`` has none of that code yet —
+    whoever else uses the code."""
+    subj = own_subject(s, owner_id, code)
+    if subj is None:
+        subj = Subject(code=code, created_by=owner_id)
+        s.add(subj)
+        s.flush()
+    return subj
 
 
 def check_session(s: Any, who: Principal, session_id: str, need: Need = "view") -> Session:

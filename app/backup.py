@@ -619,17 +619,36 @@ def _load(db: Database, dumps: dict[str, dict[str, Any]], staging: Path, artifac
 
 # -- one subject: export and erasure ---------------------------------------------------------------
 
-def _subject_rows(conn: Connection, code: str) -> tuple[list[Table], dict[str, dict[str, Any]]]:
+def _subject_rows(conn: Connection, code: str, owner: str | None = None
+                  ) -> tuple[list[Table], dict[str, dict[str, Any]]]:
     """The subject's row and every row that refers to it, directly or through other rows
-    (sessions → artifacts, jobs, analyses, and whatever later tables point at them)."""
+    (sessions → artifacts, jobs, analyses, and whatever later tables point at them).
+
+    Codes are per account: ``owner`` (a user name) picks one account's subject; without it
+    the code must name exactly one subject."""
     tables = _reflect(conn)
     by_name = {t.name: t for t in tables}
     subjects = by_name.get("subjects")
     if subjects is None:
         raise BackupError("the database has no subjects table (never migrated?)")
-    out = {"subjects": _dump(conn, subjects, subjects.c.code == code)}
-    if not out["subjects"]["rows"]:
-        raise BackupError(f"no subject with code {code!r}")
+    where = subjects.c.code == code
+    users = by_name.get("users")
+    names: dict[Any, str] = dict(conn.execute(select(users.c.id, users.c.username)).all()) \
+        if users is not None else {}
+    if owner is not None:
+        ids = [i for i, n in names.items() if n == owner]
+        if not ids:
+            raise BackupError(f"no account {owner!r}")
+        where = where & (subjects.c.created_by == ids[0])
+    out = {"subjects": _dump(conn, subjects, where)}
+    found = out["subjects"]["rows"]
+    if not found:
+        raise BackupError(f"no subject with code {code!r}" + (f" of {owner}" if owner else ""))
+    if len(found) > 1:
+        i = out["subjects"]["columns"].index("created_by")
+        accounts = ", ".join(sorted(names.get(r[i], str(r[i])) for r in found))
+        raise BackupError(f"{len(found)} accounts have a subject {code!r} ({accounts}): "
+                          "name one with --owner USERNAME")
     values: dict[tuple[str, str], list[Any]] = {}
 
     def column_values(table: str, column: str) -> list[Any]:
@@ -683,7 +702,8 @@ manifest.json         the SHA-256 of every other file in this archive.
 """
 
 
-def export_subject(settings: Settings, code: str, out: Path) -> ExportResult:
+def export_subject(settings: Settings, code: str, out: Path, owner: str | None = None
+                   ) -> ExportResult:
     """Write a ZIP of everything of subject ``code`` to ``out`` (which must not exist).
 
     Artifacts are checked against their stored sha256 while copied; a missing or corrupt one
@@ -691,7 +711,7 @@ def export_subject(settings: Settings, code: str, out: Path) -> ExportResult:
     db = _existing(settings)
     try:
         with _snapshot(db.engine) as conn:
-            _, rows = _subject_rows(conn, code)
+            _, rows = _subject_rows(conn, code, owner)
     finally:
         db.dispose()
     created = _now()
@@ -801,8 +821,9 @@ class ErasurePlan:
         return "\n".join(lines)
 
 
-def _plan(conn: Connection, settings: Settings, code: str) -> tuple[list[Table], ErasurePlan]:
-    tables, rows = _subject_rows(conn, code)
+def _plan(conn: Connection, settings: Settings, code: str, owner: str | None = None
+          ) -> tuple[list[Table], ErasurePlan]:
+    tables, rows = _subject_rows(conn, code, owner)
     sessions = rows.get("sessions", {"columns": ["id"], "rows": []})
     i = sessions["columns"].index("id")
     folders = [settings.artifact_dir / _safe_relpath(r[i]) for r in sessions["rows"]]
@@ -813,12 +834,12 @@ def _plan(conn: Connection, settings: Settings, code: str) -> tuple[list[Table],
                                sum(p.stat().st_size for p in files))
 
 
-def plan_erasure(settings: Settings, code: str) -> ErasurePlan:
+def plan_erasure(settings: Settings, code: str, owner: str | None = None) -> ErasurePlan:
     """What :func:`erase_subject` would remove; changes nothing."""
     db = _existing(settings)
     try:
         with _snapshot(db.engine) as conn:
-            return _plan(conn, settings, code)[1]
+            return _plan(conn, settings, code, owner)[1]
     finally:
         db.dispose()
 
@@ -848,7 +869,7 @@ def _revoke_links(conn: Connection, tables: Sequence[Table],
                  .values(revoked_at=utcnow()))
 
 
-def erase_subject(settings: Settings, code: str) -> ErasurePlan:
+def erase_subject(settings: Settings, code: str, owner: str | None = None) -> ErasurePlan:
     """Delete subject ``code``, every row that refers to them and their session folders;
     the audit log keeps its rows (ids only) and gains an ``erase`` event per session.
 
@@ -858,7 +879,7 @@ def erase_subject(settings: Settings, code: str) -> ErasurePlan:
     db = _existing(settings)
     try:
         with db.engine.begin() as conn:
-            tables, plan = _plan(conn, settings, code)
+            tables, plan = _plan(conn, settings, code, owner)
             for t in reversed(tables):
                 dump = plan.rows.get(t.name)
                 if dump is None or not dump["rows"]:

@@ -160,10 +160,10 @@ def _data(args: argparse.Namespace) -> int:
         elif args.data_command == "restore":
             print(restore(Path(args.archive), settings, force=args.force).summary(settings))
         elif args.data_command == "export-subject":
-            print(export_subject(settings, args.code, Path(args.out)).summary())
+            print(export_subject(settings, args.code, Path(args.out), args.owner).summary())
         elif args.data_command == "erase-subject":
-            plan = erase_subject(settings, args.code) if args.yes \
-                else plan_erasure(settings, args.code)
+            plan = erase_subject(settings, args.code, args.owner) if args.yes \
+                else plan_erasure(settings, args.code, args.owner)
             print(plan.describe())
             return 1 if plan.leftovers else 0
         elif args.data_command == "audit":
@@ -290,9 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
                          help="everything of one subject in a ZIP (data-access request)")
     ex.add_argument("code")
     ex.add_argument("out", metavar="OUT.zip")
+    ex.add_argument("--owner", metavar="USERNAME", default=None,
+                    help="the account whose subject this is (codes are per account)")
     er = dsub.add_parser("erase-subject", parents=[where],
                          help="delete a subject with their sessions, rows and files")
     er.add_argument("code")
+    er.add_argument("--owner", metavar="USERNAME", default=None,
+                    help="the account whose subject this is (codes are per account)")
     er.add_argument("--yes", action="store_true",
                     help="really erase (without it: print what would be removed)")
     au = dsub.add_parser("audit", parents=[where],

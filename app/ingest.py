@@ -14,9 +14,10 @@ from typing import Any
 
 from sqlalchemy import select
 
+from app.access import own_subject_or_new
 from app.importers import ImportFormatError
 from app.importers.session_format import export_session
-from app.models import Artifact, Session, Subject, check_subject_code
+from app.models import Artifact, Session, check_subject_code
 from fusion import Recording
 
 __all__ = ["RAW_SET_NAME", "import_error_detail", "raw_upload_files", "run_import",
@@ -28,17 +29,12 @@ RAW_SET_NAME = "upload-set.zip"
 
 
 def _subject_id(db_session: Any, code: str | None, created_by: str) -> str | None:
-    """The subject of ``code``, created (named by ``created_by``) if new. Codes are one
-    namespace for the clinic: the same code is the same person, whoever records."""
+    """The id of ``created_by``'s own subject ``code``, created if new (codes are per
+    account: another clinician's subject of the same code is never attached to)."""
     if not code:
         return None
     check_subject_code(code)
-    subj = db_session.scalar(select(Subject).where(Subject.code == code))
-    if subj is None:
-        subj = Subject(code=code, created_by=created_by)
-        db_session.add(subj)
-        db_session.flush()
-    return str(subj.id)
+    return str(own_subject_or_new(db_session, created_by, code).id)
 
 
 def store_recording(st: Any, session_id: str, recording: Recording, *, source: str,

@@ -54,8 +54,10 @@ class Subject(Base):
     """A patient or participant, by pseudonymous code only."""
 
     __tablename__ = "subjects"
+    #: codes are per account: the same code of two clinicians is two subjects
+    __table_args__ = (Index("ix_subjects_owner_code", "created_by", "code", unique=True),)
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
-    code: Mapped[str] = mapped_column(String(64), unique=True, index=True)
+    code: Mapped[str] = mapped_column(String(64), index=True)
     height_m: Mapped[float | None] = mapped_column(Float)
     leg_length_m: Mapped[float | None] = mapped_column(Float)
     affected_side: Mapped[str | None] = mapped_column(String(8))

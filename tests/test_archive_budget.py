@@ -112,7 +112,7 @@ def test_three_members_of_a_gib_each_are_refused_before_any_is_inflated() -> Non
 
 
 def test_a_directory_that_lies_about_a_size_inflates_no_further() -> None:
-    err, seconds, peak_mib = _import_measured(_bomb(lie=True))
+    err, _, peak_mib = _import_measured(_bomb(lie=True))
     assert "extra.bin" in err.reason
     assert peak_mib < 64, peak_mib
 

@@ -15,14 +15,13 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
-from sqlalchemy import select
 
 from app import audit
-from app.access import check_session
+from app.access import check_session, own_subject_or_new
 from app.auth import Clinician, CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
 from app.main import AppState, state_of
-from app.models import SUBJECT_CODE_PATTERN, Subject
+from app.models import SUBJECT_CODE_PATTERN
 from app.times import iso_utc
 
 router = APIRouter(prefix="/api/live", tags=["live"])
@@ -51,12 +50,7 @@ def start_live(body: StartIn, request: Request, st: State, who: Clinician
     subject_id = None
     if body.subject_code:
         with st.db.session() as s:
-            subj = s.scalar(select(Subject).where(Subject.code == body.subject_code))
-            if subj is None:
-                subj = Subject(code=body.subject_code, created_by=who.id)
-                s.add(subj)
-                s.flush()
-            subject_id = subj.id
+            subject_id = own_subject_or_new(s, who.id, body.subject_code).id
     try:
         sid = _manager(st).start(port, body.xbee_mode or st.settings.xbee_mode, who.id,
                                  subject_id)

@@ -16,7 +16,7 @@ from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from app import accounts, credentials
-from app.access import check_session
+from app.access import check_session, own_subject
 from app.audit import record
 from app.auth import Clinician
 from app.errors import ApiError, ErrorBody
@@ -133,10 +133,8 @@ def create_grant(body: GrantIn, request: Request, st: State, who: Clinician) -> 
     if grantee.id == who.id:
         raise ApiError(422, "self_grant", "your own sessions are yours already")
     with st.db.session() as s:
-        subject = s.scalar(select(Subject).where(Subject.code == body.subject_code))
-        if subject is None or (not s.scalar(select(Session.id).where(
-                Session.subject_id == subject.id, Session.owner == who.id).limit(1)) \
-                and subject.created_by != who.id):
+        subject = own_subject(s, who.id, body.subject_code)
+        if subject is None:
             raise ApiError(404, "no_subject", f"you have no subject {body.subject_code!r}")
         if s.scalar(select(Grant).where(Grant.owner_id == who.id,
                                         Grant.subject_id == subject.id,

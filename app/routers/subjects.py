@@ -1,4 +1,7 @@
-"""Subjects: pseudonymous codes with the few anthropometrics the analysis can use."""
+"""Subjects: pseudonymous codes with the few anthropometrics the analysis can use.
+
+Codes are per account (``app.access``): creating a code another clinician uses makes one's own
+subject of that code, and says nothing about theirs."""
 
 from __future__ import annotations
 
@@ -8,7 +11,7 @@ from fastapi import APIRouter, Depends, Query
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
-from app.access import visible_subjects
+from app.access import own_subject, visible_subjects
 from app.auth import Clinician
 from app.errors import ApiError
 from app.main import AppState, state_of
@@ -49,8 +52,9 @@ def _out(s: Subject) -> SubjectOut:
 @router.post("", status_code=201)
 def create_subject(body: SubjectIn, st: State, who: Clinician) -> SubjectOut:
     with st.db.session() as s:
-        if s.scalar(select(Subject).where(Subject.code == body.code)) is not None:
-            raise ApiError(409, "duplicate_subject", f"subject code {body.code!r} exists")
+        if own_subject(s, who.id, body.code) is not None:
+            raise ApiError(409, "duplicate_subject", f"you already have a subject "
+                           f"{body.code!r}")
         subj = Subject(**body.model_dump(), created_by=who.id)
         s.add(subj)
         s.flush()
