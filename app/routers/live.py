@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
@@ -21,6 +21,7 @@ from app import audit
 from app.access import check_session
 from app.auth import Clinician, CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
+from app.live_ports import allowed_ports, resolve_port
 from app.main import AppState, state_of
 from app.models import SUBJECT_CODE_PATTERN, Subject
 from app.times import iso_utc
@@ -31,7 +32,7 @@ State = Annotated[AppState, Depends(state_of)]
 
 class StartIn(BaseModel):
     port: str | None = None
-    xbee_mode: str | None = None
+    xbee_mode: Literal["at", "api1", "api2"] | None = None
     subject_code: str | None = Field(default=None, pattern=SUBJECT_CODE_PATTERN)
 
 
@@ -44,10 +45,7 @@ def _manager(st: AppState) -> Any:
 @router.post("/start", status_code=201)
 def start_live(body: StartIn, request: Request, st: State, who: Clinician
                ) -> dict[str, Any]:
-    port = body.port or st.settings.serial_port
-    if not port:
-        raise ApiError(400, "no_port", "no serial port: give one, or start the server with "
-                       "--serial-port or --emulator")
+    port = resolve_port(body.port, st.settings)  # before anything is opened or stored
     subject_id = None
     if body.subject_code:
         with st.db.session() as s:
@@ -66,6 +64,16 @@ def start_live(body: StartIn, request: Request, st: State, who: Clinician
         raise ApiError(400, "bad_port", f"cannot start on {port}: {e}") from e
     audit.record(st, who, "live_start", sid, request, port=port)
     return {"session_id": sid, "port": port}
+
+
+@router.get("/ports")
+def live_ports(st: State, who: Clinician) -> list[dict[str, Any]]:
+    """The serial ports a capture may open: the suit's adapters, running emulators and the
+    configured port (``configured``: the one used when none is given)."""
+    return [{"device": p.device, "description": p.description, "kind": p.kind,
+             "exists": p.exists, "aliases": list(p.aliases),
+             "configured": p.device == st.settings.serial_port}
+            for p in allowed_ports(st.settings)]
 
 
 @router.post("/stop")
