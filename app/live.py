@@ -80,6 +80,7 @@ class LiveManager:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._session_id: str | None = None
+        self._owner: str | None = None  # who started the capture: only they operate it
         self._snapshot = LiveSnapshot(0, None, None)
         self._frames = 0
         self._recent: deque[Any] = deque(maxlen=256)  # ≈ 6 s at 40 Hz, for the check
@@ -98,13 +99,19 @@ class LiveManager:
         return self._session_id
 
     @property
+    def owner(self) -> str | None:
+        """The principal id of whoever started the running capture (None when stopped)."""
+        return self._owner if self._link is not None else None
+
+    @property
     def snapshot(self) -> LiveSnapshot:
         return self._snapshot
 
     def start(self, port: str, mode: str, owner: str, subject_id: str | None = None) -> str:
         with self._lock:
-            if self._link is not None:
-                raise RuntimeError(f"a live capture is running (session {self._session_id})")
+            if self._link is not None:  # no id: the asker may not be its owner
+                raise RuntimeError("a live capture is running: one at a time (the suit has "
+                                   "one radio link)")
             from app.routers.modules import current_calibrations
             from fusion import CalibrationRecord
 
@@ -120,7 +127,7 @@ class LiveManager:
             folder.mkdir(parents=True, exist_ok=True)
             link = SerialLink(port, mode=mode, capture_path=folder / JOURNAL_NAME)  # type: ignore[arg-type]
             link.start()
-            self._link, self._session_id = link, session_id
+            self._link, self._session_id, self._owner = link, session_id, owner
             self._calibrations = {m: CalibrationRecord.from_dict(d)
                                   for m, d in cal_dicts.items()}
             self._fusion = LiveFusion(self._calibrations, self.st.settings.filter_settings())
@@ -315,7 +322,7 @@ class LiveManager:
             self._link.stop()
             session_id = self._session_id
             self._link = self._fusion = self._thread = None
-            self._session_id = None
+            self._session_id = self._owner = None
         with self.st.db.session() as s:
             sess = s.get(Session, session_id)
             if sess is not None:

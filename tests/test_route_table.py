@@ -143,6 +143,13 @@ def _knock(srv: ServerProcess, door: Door, fill: dict[str, str], token: str | No
            ) -> int:
     """The status a door answers ``token`` with (None: no credential at all); for a
     WebSocket the handshake's HTTP status (101 if it opened)."""
+    return _answer(srv, door, fill, token)[0]
+
+
+def _answer(srv: ServerProcess, door: Door, fill: dict[str, str], token: str | None
+            ) -> tuple[int, str]:
+    """The status and body a door answers ``token`` with (a WebSocket: the handshake's
+    status, no body)."""
     headers = {"Authorization": f"Bearer {token}"} if token is not None else {}
     url = _url(door, fill)
     if door.kind == "ws":
@@ -153,12 +160,12 @@ def _knock(srv: ServerProcess, door: Door, fill: dict[str, str], token: str | No
                     return 101
             except websockets.InvalidStatus as e:
                 return int(e.response.status_code)
-        return asyncio.run(attempt())
+        return asyncio.run(attempt()), ""
     body = BODIES.get((door.method, door.path), {})
     r = httpx.request(door.method, srv.url + url, headers=headers, timeout=30,
                       json=body if door.method in ("POST", "PUT", "PATCH") else None,
                       follow_redirects=False)
-    return r.status_code
+    return r.status_code, r.text
 
 
 @pytest.fixture(scope="module")
@@ -240,3 +247,60 @@ def test_the_owner_gets_through_the_same_doors(world: World) -> None:
                      f"/api/sessions/{a}/export/angles.csv", "/api/sessions", "/api/users",
                      f"/api/subjects/{world.fill['subject_id']}"):
             assert c.get(path).status_code == 200, path
+
+
+#: what a clinician gets from the live doors while another clinician's capture runs: that one
+#: runs (status, withheld), the suit is busy, which ports exist — and a 403 everywhere else
+LIVE_OTHERS = {("GET", "/api/live/status"): 200, ("POST", "/api/live/start"): 409,
+               ("GET", "/api/live/ports"): 200}
+
+
+@pytest.fixture(scope="module")
+def live_world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ServerProcess, str]]:
+    """A server whose emulated suit is streaming into the administrator's capture, and the
+    token of bob, a clinician nothing is shared with."""
+    srv = ServerProcess(tmp_path_factory.mktemp("live-routes") / "data",
+                        args=["--emulator"]).start()
+    try:
+        _, bob = srv.add_user("bob")
+        with srv.client() as c:
+            started = c.post("/api/live/start", json={})
+            assert started.status_code == 201, started.text
+            deadline = time.monotonic() + 30  # the check has the patient's modules to tell
+            while not c.get("/api/live/check").json().get("modules"):
+                assert time.monotonic() < deadline, "no live frame arrived"
+                time.sleep(0.2)
+        yield srv, bob
+    finally:
+        with srv.client() as c:
+            c.post("/api/live/stop")
+        srv.stop()
+
+
+def test_another_clinicians_live_capture_is_theirs_alone(routes: list[Door], live_world: Any
+                                                         ) -> None:
+    """Every live door (walked from the route table), knocked on by a clinician who did not
+    start the capture: the pre-recording check (the patient's per-module motion), the
+    calibration, markers, stop, the WebSocket and the 3D view answer 403 and name nothing of
+    it; the capture runs on, and its owner still gets through."""
+    srv, bob = live_world
+    with srv.client() as c:
+        running = c.get("/api/live/status").json()["session_id"]
+    tried = 0
+    for door in routes:
+        if not door.path.startswith("/api/live"):
+            continue
+        status, body = _answer(srv, door, {}, bob)
+        want = LIVE_OTHERS.get((door.method, door.path), 403)
+        assert status == want, f"clinician bob, another's capture, {door}: {status} {body}"
+        assert running not in body and "pelvis" not in body, f"{door} told bob: {body}"
+        tried += 1
+    assert tried >= 10, "the live doors were not found in the route table"
+    with srv.client(bob) as other:
+        assert other.get("/api/live/status").json() == {"active": True, "withheld": True}
+    with srv.client() as c:  # the owner: the same doors open, the capture still runs
+        assert c.get("/api/live/status").json()["session_id"] == running
+        check = c.get("/api/live/check")
+        assert check.status_code == 200 and "pelvis" in check.json()["modules"]
+        assert c.post("/api/live/calibration", json={"module": "M1"}).status_code == 201
+        assert c.delete("/api/live/calibration").status_code == 204

@@ -1,8 +1,10 @@
 """Live capture: start/stop from a serial port or the emulator, status, and the WebSocket.
 
-Operating the suit (start, calibration, the pre-recording check) is for clinicians; a running
+Starting a capture is for clinicians; operating a running one (the pre-recording check — the
+patient's per-module motion —, the guided calibration, markers, stop) is for the clinician who
+started it, its owner, alone: anyone else gets a 403 that names nothing of it. A running
 capture's data (status, the WebSocket, its 3D view) is for whoever may view its session — its
-owner, colleagues it is granted to, a review link to it; stopping and marking for its owner.
+owner, colleagues it is granted to, a review link to it.
 Each WebSocket message is checked against the session it carries, so a stream that outlives
 one capture never shows the next to someone it is not for.
 """
@@ -42,6 +44,19 @@ def _manager(st: AppState) -> Any:
     return st.live
 
 
+#: what anyone but a running capture's owner learns from its controls: nothing of it
+NOT_YOURS = "another clinician's live capture is running: only they can operate it"
+
+
+def _owned(st: AppState, who: Principal) -> Any:
+    """The live manager, if no capture runs or ``who`` started the running one; else 403
+    (no session id, no owner, no data)."""
+    m = _manager(st)
+    if m.active and m.owner != who.id:
+        raise ApiError(403, "forbidden", NOT_YOURS)
+    return m
+
+
 @router.post("/start", status_code=201)
 def start_live(body: StartIn, request: Request, st: State, who: Clinician
                ) -> dict[str, Any]:
@@ -78,12 +93,8 @@ def live_ports(st: State, who: Clinician) -> list[dict[str, Any]]:
 
 @router.post("/stop")
 def stop_live(request: Request, st: State, who: Clinician) -> dict[str, Any]:
-    running = _manager(st).session_id if _manager(st).active else None
-    if running is not None:
-        with st.db.session() as s:
-            check_session(s, who, running, "own")
     try:
-        sid = _manager(st).stop()
+        sid = _owned(st, who).stop()
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
     audit.record(st, who, "live_stop", sid, request)
@@ -98,14 +109,14 @@ class MarkerIn(BaseModel):
 def live_marker(body: MarkerIn, request: Request, st: State, who: Clinician
                 ) -> dict[str, Any]:
     """Mark the current moment of the running capture (stored with the session)."""
-    snap = _manager(st).snapshot
+    snap = _owned(st, who).snapshot
     if not _manager(st).active or snap.session_id is None:
         raise ApiError(409, "not_running", "no live capture is running")
     if snap.time_s is None:
         raise ApiError(409, "no_data", "no frame has arrived yet: nothing to mark")
     event = {"t_s": round(snap.time_s, 4), "label": body.label, "by": who.id}
     with st.db.session() as s:
-        sess = check_session(s, who, snap.session_id, "use")
+        sess = check_session(s, who, snap.session_id, "own")
         sess.events = [*(sess.events or []), event]
     audit.record(st, who, "marker", snap.session_id, request, t_s=event["t_s"], live=True)
     return event
@@ -123,8 +134,9 @@ def start_calibration(body: CalibrationIn, st: State, who: Clinician
     from app.live import CalibrationBusyError
 
     try:
-        _manager(st).start_calibration(body.module)
-        return dict(_manager(st).calibration_progress())
+        m = _owned(st, who)
+        m.start_calibration(body.module)
+        return dict(m.calibration_progress())
     except CalibrationBusyError as e:
         raise ApiError(409, "calibration_busy", str(e)) from e
     except RuntimeError as e:
@@ -136,7 +148,7 @@ def calibration_progress(st: State, who: Clinician) -> dict[str, Any]:
     """Seconds captured, fresh field samples and octants visited (all 8 and ≥ 300 samples:
     ``enough``)."""
     try:
-        return dict(_manager(st).calibration_progress())
+        return dict(_owned(st, who).calibration_progress())
     except RuntimeError as e:
         raise ApiError(409, "no_calibration", str(e)) from e
 
@@ -147,7 +159,7 @@ def finish_calibration(request: Request, st: State, who: Clinician) -> dict[str,
     from app.routers.modules import store_calibration
 
     try:
-        record = _manager(st).finish_calibration()
+        record = _owned(st, who).finish_calibration()
     except RuntimeError as e:
         raise ApiError(409, "no_calibration", str(e)) from e
     except ValueError as e:
@@ -163,7 +175,7 @@ def finish_calibration(request: Request, st: State, who: Clinician) -> dict[str,
 
 @router.delete("/calibration", status_code=204)
 def cancel_calibration(st: State, who: Clinician) -> Response:
-    _manager(st).cancel_calibration()
+    _owned(st, who).cancel_calibration()
     return Response(status_code=204)
 
 
@@ -171,7 +183,7 @@ def cancel_calibration(st: State, who: Clinician) -> Response:
 def live_check(st: State, who: Clinician) -> dict[str, Any]:
     """Pre-recording check: modules streaming, link quality, stillness and gravity."""
     try:
-        return dict(_manager(st).check())
+        return dict(_owned(st, who).check())
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
 
@@ -220,6 +232,9 @@ async def live_ws(ws: WebSocket, display_hz: Annotated[float, Query(gt=0, le=60)
     running = st.live.session_id if st.live is not None and st.live.active else None
     if who.session_scope is not None and who.session_scope != running:
         await ws.close(code=1008, reason="this review link is not for the running capture")
+        return
+    if running is not None and not await asyncio.to_thread(may_see_live, st, who, running):
+        await ws.close(code=1008, reason=NOT_YOURS)  # before accept: HTTP 403
         return
     allowed: dict[str | None, bool] = {}
     await ws.accept()

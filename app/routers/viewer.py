@@ -92,6 +92,10 @@ async def open_live_viewer(request: Request, st: State, who: CurrentPrincipal
             raise ApiError(403, "review_only", "this review link is not for the running "
                            "capture")
         raise ApiError(409, "not_running", "no live capture is running")
+    from app.routers.live import NOT_YOURS, may_see_live
+
+    if not await asyncio.to_thread(may_see_live, st, who, sid):  # no id, no owner
+        raise ApiError(403, "forbidden", NOT_YOURS)
     height = await asyncio.to_thread(_live_height, st, who, sid)
     await asyncio.to_thread(record, st, who, "view_3d", sid, request, live=True)
     viewer = await asyncio.to_thread(

@@ -34,6 +34,7 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   let pollTimer = 0;
   let generation = 0;  // bumped by start/stop: a poll begun before them is stale
   let socketTimer = 0;
+  let withheld = false;  // another clinician's capture runs: nothing of it is shown here
 
   const link = h("div", { id: "live-link", class: "link-bar", role: "region", "aria-label": "Link health" });
   // the check body is rebuilt every second; the calibration panel and its offer are not,
@@ -140,6 +141,7 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
 
   // ---- WebSocket: ack every message, or the server sends no more
   function openSocket() {
+    socketTimer = 0;
     if (!alive) return;
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
     ws = new WebSocket(`${proto}//${location.host}/api/live/ws?display_hz=${DISPLAY_HZ}`);
@@ -166,7 +168,8 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
     ws.onclose = (ev) => {
       ws = null;
       if (closedForAuth(ev)) return;  // 4401: the sign-in or review link has ended
-      if (alive) socketTimer = setTimeout(openSocket, 1000);
+      // another clinician's capture refuses this socket (403): poll() reopens it once it ends
+      if (alive && !withheld) socketTimer = setTimeout(openSocket, 1000);
     };
   }
 
@@ -261,6 +264,8 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       if (gen !== generation) throw new Error("stale");
       if (st.session_id) sessionId = st.session_id;
       if (st.link) lastLink = { ...lastLink, ...st.link };
+      withheld = Boolean(st.withheld);
+      if (!withheld && !ws && !socketTimer) openSocket();
       if (st.withheld) {  // another clinician's capture, not shared with this account
         setRunning(false);
         need = [];
