@@ -1,8 +1,10 @@
 """Live capture: start/stop from a serial port or the emulator, status, and the WebSocket.
 
-Operating the suit (start, calibration, the pre-recording check) is for clinicians; a running
+Starting a capture is for clinicians; operating a running one (the pre-recording check — the
+patient's per-module motion —, the guided calibration, markers, stop) is for the clinician who
+started it, its owner, alone: anyone else gets a 403 that names nothing of it. A running
 capture's data (status, the WebSocket, its 3D view) is for whoever may view its session — its
-owner, colleagues it is granted to, a review link to it; stopping and marking for its owner.
+owner, colleagues it is granted to, a review link to it.
 Each WebSocket message is checked against the session it carries, so a stream that outlives
 one capture never shows the next to someone it is not for.
 """
@@ -11,7 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
@@ -20,6 +22,7 @@ from app import audit
 from app.access import check_session, own_subject_or_new
 from app.auth import Clinician, CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
+from app.live_ports import allowed_ports, resolve_port
 from app.main import AppState, state_of
 from app.models import SUBJECT_CODE_PATTERN
 from app.times import iso_utc
@@ -30,7 +33,7 @@ State = Annotated[AppState, Depends(state_of)]
 
 class StartIn(BaseModel):
     port: str | None = None
-    xbee_mode: str | None = None
+    xbee_mode: Literal["at", "api1", "api2"] | None = None
     subject_code: str | None = Field(default=None, pattern=SUBJECT_CODE_PATTERN)
 
 
@@ -40,13 +43,23 @@ def _manager(st: AppState) -> Any:
     return st.live
 
 
+#: what anyone but a running capture's owner learns from its controls: nothing of it
+NOT_YOURS = "another clinician's live capture is running: only they can operate it"
+
+
+def _owned(st: AppState, who: Principal) -> Any:
+    """The live manager, if no capture runs or ``who`` started the running one; else 403
+    (no session id, no owner, no data)."""
+    m = _manager(st)
+    if m.active and m.owner != who.id:
+        raise ApiError(403, "forbidden", NOT_YOURS)
+    return m
+
+
 @router.post("/start", status_code=201)
 def start_live(body: StartIn, request: Request, st: State, who: Clinician
                ) -> dict[str, Any]:
-    port = body.port or st.settings.serial_port
-    if not port:
-        raise ApiError(400, "no_port", "no serial port: give one, or start the server with "
-                       "--serial-port or --emulator")
+    port = resolve_port(body.port, st.settings)  # before anything is opened or stored
     subject_id = None
     if body.subject_code:
         with st.db.session() as s:
@@ -62,14 +75,20 @@ def start_live(body: StartIn, request: Request, st: State, who: Clinician
     return {"session_id": sid, "port": port}
 
 
+@router.get("/ports")
+def live_ports(st: State, who: Clinician) -> list[dict[str, Any]]:
+    """The serial ports a capture may open: the suit's adapters, running emulators and the
+    configured port (``configured``: the one used when none is given)."""
+    return [{"device": p.device, "description": p.description, "kind": p.kind,
+             "exists": p.exists, "aliases": list(p.aliases),
+             "configured": p.device == st.settings.serial_port}
+            for p in allowed_ports(st.settings)]
+
+
 @router.post("/stop")
 def stop_live(request: Request, st: State, who: Clinician) -> dict[str, Any]:
-    running = _manager(st).session_id if _manager(st).active else None
-    if running is not None:
-        with st.db.session() as s:
-            check_session(s, who, running, "own")
     try:
-        sid = _manager(st).stop()
+        sid = _owned(st, who).stop()
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
     audit.record(st, who, "live_stop", sid, request)
@@ -84,14 +103,14 @@ class MarkerIn(BaseModel):
 def live_marker(body: MarkerIn, request: Request, st: State, who: Clinician
                 ) -> dict[str, Any]:
     """Mark the current moment of the running capture (stored with the session)."""
-    snap = _manager(st).snapshot
+    snap = _owned(st, who).snapshot
     if not _manager(st).active or snap.session_id is None:
         raise ApiError(409, "not_running", "no live capture is running")
     if snap.time_s is None:
         raise ApiError(409, "no_data", "no frame has arrived yet: nothing to mark")
     event = {"t_s": round(snap.time_s, 4), "label": body.label, "by": who.id}
     with st.db.session() as s:
-        sess = check_session(s, who, snap.session_id, "use")
+        sess = check_session(s, who, snap.session_id, "own")
         sess.events = [*(sess.events or []), event]
     audit.record(st, who, "marker", snap.session_id, request, t_s=event["t_s"], live=True)
     return event
@@ -109,8 +128,9 @@ def start_calibration(body: CalibrationIn, st: State, who: Clinician
     from app.live import CalibrationBusyError
 
     try:
-        _manager(st).start_calibration(body.module)
-        return dict(_manager(st).calibration_progress())
+        m = _owned(st, who)
+        m.start_calibration(body.module)
+        return dict(m.calibration_progress())
     except CalibrationBusyError as e:
         raise ApiError(409, "calibration_busy", str(e)) from e
     except RuntimeError as e:
@@ -122,7 +142,7 @@ def calibration_progress(st: State, who: Clinician) -> dict[str, Any]:
     """Seconds captured, fresh field samples and octants visited (all 8 and ≥ 300 samples:
     ``enough``)."""
     try:
-        return dict(_manager(st).calibration_progress())
+        return dict(_owned(st, who).calibration_progress())
     except RuntimeError as e:
         raise ApiError(409, "no_calibration", str(e)) from e
 
@@ -133,7 +153,7 @@ def finish_calibration(request: Request, st: State, who: Clinician) -> dict[str,
     from app.routers.modules import store_calibration
 
     try:
-        record = _manager(st).finish_calibration()
+        record = _owned(st, who).finish_calibration()
     except RuntimeError as e:
         raise ApiError(409, "no_calibration", str(e)) from e
     except ValueError as e:
@@ -149,7 +169,7 @@ def finish_calibration(request: Request, st: State, who: Clinician) -> dict[str,
 
 @router.delete("/calibration", status_code=204)
 def cancel_calibration(st: State, who: Clinician) -> Response:
-    _manager(st).cancel_calibration()
+    _owned(st, who).cancel_calibration()
     return Response(status_code=204)
 
 
@@ -157,7 +177,7 @@ def cancel_calibration(st: State, who: Clinician) -> Response:
 def live_check(st: State, who: Clinician) -> dict[str, Any]:
     """Pre-recording check: modules streaming, link quality, stillness and gravity."""
     try:
-        return dict(_manager(st).check())
+        return dict(_owned(st, who).check())
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
 
@@ -206,6 +226,9 @@ async def live_ws(ws: WebSocket, display_hz: Annotated[float, Query(gt=0, le=60)
     running = st.live.session_id if st.live is not None and st.live.active else None
     if who.session_scope is not None and who.session_scope != running:
         await ws.close(code=1008, reason="this review link is not for the running capture")
+        return
+    if running is not None and not await asyncio.to_thread(may_see_live, st, who, running):
+        await ws.close(code=1008, reason=NOT_YOURS)  # before accept: HTTP 403
         return
     allowed: dict[str | None, bool] = {}
     await ws.accept()
