@@ -38,7 +38,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Final
 
-from hardware.frames import Frame
+from hardware.frames import DataFrame, Frame
 from hardware.xbee import Mode, XBeeReceiver
 
 CAPTURE_FORMAT_VERSION: Final = 1
@@ -229,3 +229,17 @@ def decode_capture(capture_path: str | os.PathLike[str], *, mode: str | None = N
     if flush:
         frames.extend(f for _, f in rx.flush())
     return frames
+
+
+def first_data_timestamp_us(capture_path: str | os.PathLike[str], *, mode: Mode,
+                            max_bytes: int = 16 * 1024) -> int | None:
+    """The raw device timestamp (u32 µs) of the capture's first data frame, from its first
+    ``max_bytes`` (None: none decoded there yet). A capture begun mid-stream is the case in
+    point: its time zero is this frame, whichever bytes before it were cut."""
+    try:
+        with open(capture_path, "rb") as f:
+            head = f.read(max_bytes)
+    except OSError:
+        return None
+    return next((fr.timestamp_us for fr in XBeeReceiver(mode).feed(head)
+                 if isinstance(fr, DataFrame)), None)

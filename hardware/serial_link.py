@@ -153,6 +153,8 @@ class SerialLink:
         self._thread: threading.Thread | None = None
         self._serial: serial.Serial | None = None
         self._capture: CaptureWriter | None = None
+        self._capture_lock = threading.Lock()  # a capture is never closed mid-write
+        self._captured_bytes = 0  # what the last capture (ended) took
         self._state: LinkState = "connecting"
         self._started = False
         self._bytes_total = 0
@@ -192,10 +194,30 @@ class SerialLink:
                 ser.cancel_read()
         if self._thread is not None:
             self._thread.join(timeout)
-        if self._capture is not None:
-            self._capture.close()
+        self.end_capture()
         with self._lock:
             self._state = "stopped"
+
+    def begin_capture(self, path: str | os.PathLike[str]) -> None:
+        """Append every byte received from now on to the capture ``path`` (a link opened
+        without one, e.g. to check the suit before recording): the live stream is unchanged.
+        The capture starts at a chunk boundary, usually inside a frame, which its decoder
+        skips as it skips any cut frame. One capture at a time (RuntimeError)."""
+        writer = CaptureWriter(path, mode=self.mode, port=self.port, baudrate=self.baudrate,
+                               fsync_interval_s=self.fsync_interval_s)
+        with self._capture_lock:
+            if self._capture is not None:
+                writer.close()
+                raise RuntimeError(f"{self.port}: a capture is already being written")
+            self._capture, self.capture_path = writer, Path(path)
+
+    def end_capture(self) -> None:
+        """Close the capture (synced); the link goes on reading. Idempotent."""
+        with self._capture_lock:
+            writer, self._capture = self._capture, None
+        if writer is not None:
+            writer.close()
+            self._captured_bytes = writer.bytes_written  # the stats still say what it took
 
     def __enter__(self) -> SerialLink:
         return self.start()
@@ -272,13 +294,15 @@ class SerialLink:
         A failing capture (disk full, file system gone) is counted and reported but does not
         stop the live stream: that would lose the session twice.
         """
-        if self._capture is not None:
-            try:
-                self._capture.write(data)
-            except (OSError, ValueError) as e:
-                with self._lock:
-                    self._capture_errors += 1
-                    self._last_error = f"capture write failed: {e}"
+        with self._capture_lock:
+            capture = self._capture
+            if capture is not None:
+                try:
+                    capture.write(data)
+                except (OSError, ValueError) as e:
+                    with self._lock:
+                        self._capture_errors += 1
+                        self._last_error = f"capture write failed: {e}"
         try:
             self._queue.put_nowait(data)
             overflow = False
@@ -328,6 +352,7 @@ class SerialLink:
                 reconnects=max(self._opens - 1, 0), disconnects=self._disconnects,
                 open_failures=self._open_failures, last_error=self._last_error,
                 capture_path=str(self.capture_path) if self.capture_path else None,
-                capture_bytes=self._capture.bytes_written if self._capture else 0,
+                capture_bytes=capture.bytes_written if (capture := self._capture)
+                else self._captured_bytes,
                 capture_errors=self._capture_errors,
                 decoder=rx, **decoder_counts(rx))
