@@ -28,7 +28,8 @@ from app.storage import sha256_file
 from hardware.live import LiveFusion
 from hardware.serial_link import SerialLink
 
-__all__ = ["JOURNAL_NAME", "CalibrationBusyError", "LiveManager", "LiveSnapshot", "recover_journal"]
+__all__ = ["JOURNAL_NAME", "CalibrationBusyError", "LiveManager", "LiveSnapshot",
+           "NotConnectedError", "recover_journal"]
 
 log = logging.getLogger("gaitdash.live")
 JOURNAL_NAME = "live.cap"
@@ -52,9 +53,13 @@ class LiveSnapshot:
     hinge_knees: dict[str, list[float]] = field(default_factory=dict)
     gyro_saturated: list[str] = field(default_factory=list)  # segments clipping (≤ 3 s ago)
     gyro_range_dps: int | None = None  # the suit's configured gyro range
+    connected: bool = False  # the link is open (False: the stats above are not the link's)
+    recording: bool = False  # a session is being recorded (``session_id``)
+    link_id: int = 0  # which connection this state is of
 
     def to_json(self) -> dict[str, Any]:
         return {"tick": self.tick, "session_id": self.session_id, "time_s": self.time_s,
+                "connected": self.connected, "recording": self.recording,
                 "sensors": self.sensors, "segments": self.segments, "joints": self.joints,
                 "link": self.link, "frames": self.frames, "last_seq": self.last_seq,
                 "mag_disturbed": self.mag_disturbed, "hinge_knees": self.hinge_knees,
@@ -69,8 +74,21 @@ class CalibrationBusyError(RuntimeError):
     """Another module's guided figure-eight is in progress."""
 
 
+class NotConnectedError(RuntimeError):
+    """The suit is not connected (connect before recording)."""
+
+
 class LiveManager:
-    """Start, stop and observe the one live capture of this process."""
+    """Connect, record, stop and observe the one live capture of this process.
+
+    Connecting opens the link and runs the fusion (the pre-recording check, the guided
+    calibration and the live view need it) but stores nothing; recording creates the session
+    and starts its journal on the open link; stopping finalises the session and, unless told
+    to stay connected, closes the link. Whoever connected owns the capture until it is
+    disconnected. Times in the snapshot count from the recording's first journal frame (before
+    recording: from the connection's first frame), so the live view and the stored session
+    both start at 0.
+    """
 
     def __init__(self, state: Any) -> None:
         self.st = state
@@ -80,76 +98,179 @@ class LiveManager:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._session_id: str | None = None
-        self._owner: str | None = None  # who started the capture: only they operate it
+        self._owner: str | None = None  # who connected: only they operate the capture
+        self._port: str | None = None
+        self._mode = "at"
+        self._link_id = 0  # one per connection: what a socket was allowed to see is per link
+        self._zero_us: float | None = None  # the time origin, device µs on the live clock
+        self._zero_from: Path | None = None  # a journal whose first frame becomes the origin
         self._snapshot = LiveSnapshot(0, None, None)
         self._frames = 0
         self._recent: deque[Any] = deque(maxlen=256)  # ≈ 6 s at 40 Hz, for the check
         self._config: Any = None
         self._calibrations: dict[str, Any] = {}
+        self._calibration_source: dict[str, str] = {}  # module → "stored" | "emulator" | …
         self._calibration_capture: Any = None  # a guided figure-eight in progress
 
     @property
     def active(self) -> bool:
+        """The link is open (connected, recording or not)."""
         return self._link is not None
 
     @property
+    def connected(self) -> bool:
+        return self._link is not None
+
+    @property
+    def recording(self) -> bool:
+        return self._session_id is not None
+
+    @property
+    def link_id(self) -> int:
+        return self._link_id
+
+    @property
     def session_id(self) -> str | None:
-        """The running capture's session (None when stopped): the snapshot names it only
-        once its first frame has been fused."""
+        """The session being recorded (None when not recording): the snapshot names it only
+        once a frame has been fused since the recording started."""
         return self._session_id
 
     @property
     def owner(self) -> str | None:
-        """The principal id of whoever started the running capture (None when stopped)."""
+        """The principal id of whoever connected the running capture (None when stopped)."""
         return self._owner if self._link is not None else None
+
+    @property
+    def port(self) -> str | None:
+        return self._port if self._link is not None else None
 
     @property
     def snapshot(self) -> LiveSnapshot:
         return self._snapshot
 
-    def start(self, port: str, mode: str, owner: str, subject_id: str | None = None) -> str:
+    def _emulator(self) -> Any:
+        """The server's own emulated suit, if that is what the link is open on."""
+        emu = getattr(self.st, "emulator", None)
+        return emu if emu is not None and self._port == emu.path else None
+
+    def connect(self, port: str, mode: str, owner: str) -> None:
+        """Open the link on ``port`` and fuse its frames; nothing is stored (RuntimeError if a
+        capture is connected already: one suit, one radio link)."""
         with self._lock:
-            if self._link is not None:  # no id: the asker may not be its owner
-                raise RuntimeError("a live capture is running: one at a time (the suit has "
-                                   "one radio link)")
+            if self._link is not None:  # no id, no owner: the asker may not be its owner
+                raise RuntimeError("the suit is connected already: one capture at a time "
+                                   "(the suit has one radio link)")
             from app.routers.modules import current_calibrations
             from fusion import CalibrationRecord
 
-            cal_dicts = current_calibrations(self.st)
+            link = SerialLink(port, mode=mode)  # type: ignore[arg-type]  # ValueError: mode
+            self._port, self._mode = port, mode
+            self._calibrations = {m: CalibrationRecord.from_dict(d)
+                                  for m, d in current_calibrations(self.st).items()}
+            self._calibration_source = dict.fromkeys(self._calibrations, "stored")
+            emulator = self._emulator()
+            if emulator is not None and hasattr(emulator, "calibrations"):
+                # the emulated modules' own figure-eights (the lab's suit): not stored, so a
+                # real suit on this database never inherits them
+                offered = emulator.calibrations()
+                self._calibrations.update(offered)
+                self._calibration_source.update(dict.fromkeys(offered, "emulator"))
+            link.start()
+            self._link, self._owner = link, owner
+            self._link_id += 1
+            self._session_id = None
+            self._zero_us, self._zero_from = None, None
+            self._recent.clear()
+            self._config = None
+            self._calibration_capture = None
+            self._fusion = LiveFusion(self._calibrations, self.st.settings.filter_settings())
+            self._frames = 0
+            self._snapshot = LiveSnapshot(self._snapshot.tick + 1, None, None,
+                                          link=self._link_health(), connected=True,
+                                          link_id=self._link_id)
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._consume, name="live-fusion",
+                                            daemon=True)
+            self._thread.start()
+
+    def record(self, subject_id: str | None = None) -> str:
+        """Start recording on the open link: a new session (its calibrations: the ones the
+        fusion uses now) and its journal, from the next byte received."""
+        with self._lock:
+            if self._link is None or self._owner is None:
+                raise NotConnectedError("the suit is not connected: connect first")
+            if self._session_id is not None:
+                raise RuntimeError("a recording is running: stop it first (one at a time)")
             with self.st.db.session() as s:
-                sess = Session(owner=owner, state="recording", source_format="live",
-                               source_filename=port, subject_id=subject_id,
-                               import_report={"xbee_mode": mode}, calibration_used=cal_dicts)
+                sess = Session(owner=self._owner, state="recording", source_format="live",
+                               source_filename=self._port or "", subject_id=subject_id,
+                               import_report={"xbee_mode": self._mode},
+                               calibration_used={m: c.to_dict()
+                                                 for m, c in self._calibrations.items()})
                 s.add(sess)
                 s.flush()
                 session_id = str(sess.id)
             folder = self.st.store.root / session_id
             folder.mkdir(parents=True, exist_ok=True)
-            link = SerialLink(port, mode=mode, capture_path=folder / JOURNAL_NAME)  # type: ignore[arg-type]
-            link.start()
-            self._link, self._session_id, self._owner = link, session_id, owner
-            self._calibrations = {m: CalibrationRecord.from_dict(d)
-                                  for m, d in cal_dicts.items()}
-            self._fusion = LiveFusion(self._calibrations, self.st.settings.filter_settings())
-            self._frames = 0
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._consume, name="live-fusion",
-                                            daemon=True)
-            self._thread.start()
+            self._link.begin_capture(folder / JOURNAL_NAME)
+            self._zero_from = folder / JOURNAL_NAME  # the origin: its first frame
+            self._session_id = session_id
+            emulator = self._emulator()
+            if emulator is not None and hasattr(emulator, "walk"):
+                emulator.walk()  # the emulated subject walks the protocol now
             return session_id
+
+    def start(self, port: str, mode: str, owner: str, subject_id: str | None = None) -> str:
+        """Connect (if ``owner`` has not) and record at once: the API's one-call form."""
+        if self._link is None:
+            self.connect(port, mode, owner)
+        elif self._owner != owner or self._session_id is not None:
+            raise RuntimeError("a live capture is running: one at a time (the suit has one "
+                               "radio link)")
+        return self.record(subject_id)
+
+    def _rel_s(self, t_s: float, data: list[Any]) -> float | None:
+        """Device time ``t_s`` (the live clock) in seconds from the capture's origin; None
+        until the origin is known (a recording's first journal frame is not read yet)."""
+        journal = self._zero_from  # (stop may clear it meanwhile)
+        if journal is not None:  # a recording started: find its first frame
+            from hardware.capture import first_data_timestamp_us
+
+            raw = first_data_timestamp_us(journal, mode=self._mode,  # type: ignore[arg-type]
+                                          max_bytes=ZERO_SEARCH_BYTES)
+            newest = data[-1] if data else None
+            if newest is None:
+                return None
+            if raw is None:
+                if _size(journal) <= ZERO_SEARCH_BYTES:
+                    return None  # its first frame is not in yet
+                raw = data[0].timestamp_us  # nothing decodable at its start: near enough
+            behind = (newest.timestamp_us - raw) % (1 << 32)  # how long ago it came
+            if behind >= 1 << 31:  # the journal is ahead of the frames fused so far
+                return None
+            self._zero_us = (newest.time_unwrapped_us or newest.timestamp_us) - behind
+            self._zero_from = None
+        if self._zero_us is None:
+            if not data:
+                return None
+            self._zero_us = float(data[0].time_unwrapped_us or data[0].timestamp_us)
+        return t_s - self._zero_us * 1e-6
 
     def _consume(self) -> None:
         assert self._link is not None and self._fusion is not None
+        link, fusion = self._link, self._fusion
         tick = self._snapshot.tick
         last_health = time.monotonic()
         while not self._stop.is_set():
-            frames = self._link.read_frames(timeout=0.05)
+            frames = link.read_frames(timeout=0.05)
             if not frames:
                 # no data: the link's health still changes (unplugged, reconnecting) and must
                 # reach the page rather than the last "open" seen
                 if time.monotonic() - last_health > 0.25:
                     last_health = time.monotonic()
-                    self._snapshot = replace(self._snapshot, link=self._link_health())
+                    self._snapshot = replace(self._snapshot, link=self._link_health(link),
+                                             session_id=self._session_id,
+                                             recording=self._session_id is not None)
                 continue
             last_health = time.monotonic()
             data = [f for f in frames if hasattr(f, "modules")]
@@ -161,28 +282,34 @@ class LiveManager:
             if capture is not None:
                 capture.push(frames)
             try:
-                state = self._fusion.push(frames)
+                state = fusion.push(frames)
             except Exception:  # a bad chunk must not end the capture; the journal has it
                 log.exception("live fusion failed on a chunk")
                 continue
             tick += 1
+            # the session first: once it is set, its origin is the journal's (record sets
+            # that before the session), so no state of it is timed from the connection's
+            session_id = self._session_id
+            rel = self._rel_s(state.time_s, data) if np.isfinite(state.time_s) else None
             self._snapshot = LiveSnapshot(
-                tick=tick, session_id=self._session_id,
-                time_s=state.time_s if np.isfinite(state.time_s) else None,
+                tick=tick, session_id=session_id,
+                time_s=rel,
                 sensors={k: _floats(v) for k, v in state.sensor_quat.items()},
                 segments={k: _floats(v) for k, v in state.segment_quat.items()},
                 joints={k: _floats(v) for k, v in state.joint_angles_deg.items()},
-                link=self._link_health(),
+                link=self._link_health(link),
                 frames=self._frames, last_seq=data[-1].seq if data else self._snapshot.last_seq,
                 mag_disturbed=list(state.magnetically_disturbed),
                 hinge_knees={k: _floats(v) for k, v in state.hinge_knee_angles_deg.items()},
                 gyro_saturated=list(state.gyro_saturated),
-                gyro_range_dps=None if self._fusion.config is None
-                else int(self._fusion.config.gyro_range_dps))
+                gyro_range_dps=None if fusion.config is None
+                else int(fusion.config.gyro_range_dps),
+                connected=True, recording=session_id is not None, link_id=self._link_id)
 
-    def _link_health(self) -> dict[str, Any]:
-        assert self._link is not None
-        stats = self._link.stats()
+    def _link_health(self, link: SerialLink | None = None) -> dict[str, Any]:
+        link = link or self._link
+        assert link is not None
+        stats = link.stats()
         return {"state": stats.state, "frames_per_s": round(stats.frames_per_s, 1),
                 "bytes_per_s": round(stats.bytes_per_s), "crc_errors": stats.crc_errors,
                 "dropped_frames": stats.dropped_frames, "reconnects": stats.reconnects}
@@ -240,6 +367,8 @@ class LiveManager:
                 out["modules"][seg]["field_check"] = warnings
                 problems.extend(warnings)
             out["modules"][seg]["calibration"] = _calibration_state(cal, warnings)
+            out["modules"][seg]["calibration_source"] = (
+                None if cal is None else self._calibration_source.get(sig.module, "stored"))
             if abs(g - 9.81) > 0.5:
                 problems.append(f"{sig.module} ({seg}): |acc| {g:.2f} m/s² is not gravity")
             if not still:
@@ -305,30 +434,56 @@ class LiveManager:
         if capture is None:
             raise RuntimeError("no calibration capture is running")
         record = capture.finish()
-        self._calibrations[record.module] = record  # the live fusion's next sessions use it
+        self._calibrations[record.module] = record  # the next recording's session uses it
+        self._calibration_source[record.module] = "figure-eight"
         return record
 
     def cancel_calibration(self) -> None:
         self._calibration_capture = None
 
-    def stop(self) -> str:
-        """Stop the link, turn the journal into a stored session and queue its analysis."""
+    def stop(self, *, disconnect: bool = True, session_id: str | None = None) -> str | None:
+        """End the recording (its journal becomes the stored session, its analysis queued)
+        and, with ``disconnect``, close the link. The session recorded, or None if only
+        connected. ``session_id``: stop only that recording (RuntimeError if another or none
+        runs: a page's Stop must not end a later one)."""
         with self._lock:
-            if self._link is None or self._session_id is None:
+            if self._link is None:
                 raise RuntimeError("no live capture is running")
-            self._stop.set()
-            if self._thread is not None:
-                self._thread.join(timeout=5)
-            self._link.stop()
-            session_id = self._session_id
-            self._link = self._fusion = self._thread = None
-            self._session_id = self._owner = None
-        with self.st.db.session() as s:
-            sess = s.get(Session, session_id)
-            if sess is not None:
-                sess.state = "finalising"
-        finalise_journal(self.st, session_id, final_state=None)
+            if session_id is not None and session_id != self._session_id:
+                raise RuntimeError(f"session {session_id} is not being recorded")
+            session_id, self._session_id = self._session_id, None
+            if session_id is not None:
+                self._link.end_capture()
+                self._zero_from = None
+            if disconnect:
+                self._stop.set()
+                if self._thread is not None:
+                    self._thread.join(timeout=5)
+                self._link.stop()
+                self._link = self._fusion = self._thread = None
+                self._owner = self._port = None
+                self._calibration_capture = None
+                # nothing of the closed link is shown as if it were open
+                self._snapshot = LiveSnapshot(self._snapshot.tick + 1, None, None,
+                                              link_id=self._link_id)
+        if session_id is not None:
+            with self.st.db.session() as s:
+                sess = s.get(Session, session_id)
+                if sess is not None:
+                    sess.state = "finalising"
+            finalise_journal(self.st, session_id, final_state=None)
         return session_id
+
+
+#: how far into a journal its first data frame is looked for (its time origin)
+ZERO_SEARCH_BYTES = 16 * 1024
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
 
 
 #: a calibration older than this is "stale": the suit's hard iron drifts (batteries, mounts)
@@ -378,6 +533,7 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
                 sess.state = final_state or "failed"
                 sess.error = f"live journal: {e}"
         return False
+    recording = _from_zero(recording)
     store_recording(st, session_id, recording, source="live")
     with st.db.session() as s:
         s.add(Artifact(session_id=session_id, kind="upload",
@@ -386,12 +542,32 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
         sess = s.get(Session, session_id)
         if sess is not None:
             sess.device_config = recording.metadata.get("device_config")
+            sess.import_report = {**(sess.import_report or {}), "device_time_zero_s":
+                                  recording.metadata["device_time_zero_s"]}
             if final_state is not None:
                 sess.state = final_state
                 sess.updated_at = utcnow()
     if final_state is None:
         st.jobs.submit(session_id)
     return True
+
+
+def _from_zero(recording: Any) -> Any:
+    """The journal's recording timed from its first frame, as the live view and its markers
+    are: the session starts at 0, not at the device clock (which runs from when the suit was
+    switched on — the emulator's from the server's start). The device time of that first frame
+    is kept as ``device_time_zero_s``."""
+    return on_session_clock(recording, min(float(sig.time_s[0])
+                                           for sig in recording.modules.values()))
+
+
+def on_session_clock(recording: Any, device_time_zero_s: float) -> Any:
+    """``recording`` (device clock) on a live session's clock, whose 0 is the device time
+    ``device_time_zero_s`` (also how a full-rate device recording attached to it lines up)."""
+    modules = {seg: replace(sig, time_s=sig.time_s - device_time_zero_s)
+               for seg, sig in recording.modules.items()}
+    return replace(recording, modules=modules, metadata={
+        **recording.metadata, "device_time_zero_s": device_time_zero_s})
 
 
 def recover_journal(st: Any, session_id: str) -> bool:

@@ -110,11 +110,12 @@ def create_app(settings: Settings) -> FastAPI:
                                              mp_context=multiprocessing.get_context("spawn"),
                                              initializer=die_with_parent)
         if settings.extra.get("emulator"):
-            from hardware.emulator import Emulator
+            from hardware.emulated_patient import PatientEmulator
 
-            st.emulator = Emulator(mode=settings.xbee_mode,  # type: ignore[arg-type]
-                                   link=settings.data_dir / "emulator.tty",
-                                   register=False)
+            # the subject stands until a recording starts, then walks (hardware/emulated_patient)
+            st.emulator = PatientEmulator(mode=settings.xbee_mode,
+                                          link=settings.data_dir / "emulator.tty",
+                                          register=False)
             st.emulator.start()
             st.settings = st.settings.with_(serial_port=st.emulator.path)
         log.info("gaitdash started: %s; tmp files swept: %d", recovered, swept)

@@ -363,7 +363,10 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
                                                   shots: Path) -> None:
     srv, _ = server
     page.goto(f"{srv.url}/#/live")
-    page.click("#live-connect")
+    page.click("#live-connect")  # the check first (tests/test_live_workflow_browser.py) …
+    expect(page.locator("#live-check")).to_contain_text("M7", timeout=30_000)
+    expect(page.locator("#live-record")).to_be_enabled(timeout=60_000)
+    page.click("#live-record")  # … then the recording, which the 3D view follows
 
     def frames_per_s() -> float:  # "frames/s 41.0"
         return float(page.locator("#live-frames").inner_text().split()[-1])
@@ -379,8 +382,7 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
         page.wait_for_timeout(250)
     expect(page.frame_locator("#viewer-frame").locator("canvas").first).to_be_visible(
         timeout=30_000)
-    expect(page.locator("#live-check")).to_contain_text("M7", timeout=10_000)
-    page.wait_for_timeout(12_000)  # the emulated subject's next stand aligns the chain
+    page.wait_for_timeout(12_000)  # the emulated subject walks
     _shot(page, shots, "live")
     assert max(_points(page, ".live-plot") or [0]) > 0, "no joint angles after a stand"
     first = newest_plotted_s()
@@ -397,6 +399,8 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
         "data-hinge-points", re.compile(".*"))
     page.click("#live-stop")
     expect(page.locator("#live-session-link")).to_be_visible(timeout=30_000)
+    page.click("#live-disconnect")
+    expect(page.locator("#live-link")).to_contain_text("not connected")
 
 
 def test_the_sign_in_form_says_why_and_then_opens_the_page_asked_for(
@@ -604,7 +608,7 @@ def _live_page_on_an_emulated_suit(browser: Browser, tmp_path: Path,
             page.goto(f"{srv.url}/#/live")
             page.click("#live-connect")
             yield page, emu
-            page.click("#live-stop")
+            page.click("#live-disconnect")
     finally:
         context.close()
         emu.stop()

@@ -252,20 +252,20 @@ def test_the_owner_gets_through_the_same_doors(world: World) -> None:
 #: what a clinician gets from the live doors while another clinician's capture runs: that one
 #: runs (status, withheld), the suit is busy, which ports exist — and a 403 everywhere else
 LIVE_OTHERS = {("GET", "/api/live/status"): 200, ("POST", "/api/live/start"): 409,
-               ("GET", "/api/live/ports"): 200}
+               ("POST", "/api/live/connect"): 409, ("GET", "/api/live/ports"): 200}
 
 
 @pytest.fixture(scope="module")
 def live_world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ServerProcess, str]]:
-    """A server whose emulated suit is streaming into the administrator's capture, and the
-    token of bob, a clinician nothing is shared with."""
+    """A server whose emulated suit the administrator has connected (not recording yet), and
+    the token of bob, a clinician nothing is shared with."""
     srv = ServerProcess(tmp_path_factory.mktemp("live-routes") / "data",
                         args=["--emulator"]).start()
     try:
         _, bob = srv.add_user("bob")
         with srv.client() as c:
-            started = c.post("/api/live/start", json={})
-            assert started.status_code == 201, started.text
+            connected = c.post("/api/live/connect", json={})
+            assert connected.status_code == 201, connected.text
             deadline = time.monotonic() + 30  # the check has the patient's modules to tell
             while not c.get("/api/live/check").json().get("modules"):
                 assert time.monotonic() < deadline, "no live frame arrived"
@@ -277,15 +277,8 @@ def live_world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Serve
         srv.stop()
 
 
-def test_another_clinicians_live_capture_is_theirs_alone(routes: list[Door], live_world: Any
-                                                         ) -> None:
-    """Every live door (walked from the route table), knocked on by a clinician who did not
-    start the capture: the pre-recording check (the patient's per-module motion), the
-    calibration, markers, stop, the WebSocket and the 3D view answer 403 and name nothing of
-    it; the capture runs on, and its owner still gets through."""
-    srv, bob = live_world
-    with srv.client() as c:
-        running = c.get("/api/live/status").json()["session_id"]
+def _knock_live_doors(routes: list[Door], srv: ServerProcess, bob: str, running: str | None
+                      ) -> None:
     tried = 0
     for door in routes:
         if not door.path.startswith("/api/live"):
@@ -293,14 +286,33 @@ def test_another_clinicians_live_capture_is_theirs_alone(routes: list[Door], liv
         status, body = _answer(srv, door, {}, bob)
         want = LIVE_OTHERS.get((door.method, door.path), 403)
         assert status == want, f"clinician bob, another's capture, {door}: {status} {body}"
-        assert running not in body and "pelvis" not in body, f"{door} told bob: {body}"
+        assert "pelvis" not in body and (running is None or running not in body), \
+            f"{door} told bob: {body}"
         tried += 1
-    assert tried >= 10, "the live doors were not found in the route table"
+    assert tried >= 12, "the live doors were not found in the route table"
     with srv.client(bob) as other:
         assert other.get("/api/live/status").json() == {"active": True, "withheld": True}
-    with srv.client() as c:  # the owner: the same doors open, the capture still runs
-        assert c.get("/api/live/status").json()["session_id"] == running
+
+
+def test_another_clinicians_live_capture_is_theirs_alone(routes: list[Door], live_world: Any
+                                                         ) -> None:
+    """Every live door (walked from the route table), knocked on by a clinician who did not
+    connect the suit — before the recording (the patient standing for the check) and while
+    it records: the pre-recording check (the patient's per-module motion), the calibration,
+    recording, markers, stop, the WebSocket and the 3D view answer 403 and name nothing of
+    it; the capture runs on, and its owner still gets through."""
+    srv, bob = live_world
+    _knock_live_doors(routes, srv, bob, None)  # connected, not recording
+    with srv.client() as c:  # the owner: the same doors open, the link still there
         check = c.get("/api/live/check")
         assert check.status_code == 200 and "pelvis" in check.json()["modules"]
         assert c.post("/api/live/calibration", json={"module": "M1"}).status_code == 201
         assert c.delete("/api/live/calibration").status_code == 204
+        recording = c.post("/api/live/record", json={})
+        assert recording.status_code == 201, recording.text
+        running = recording.json()["session_id"]
+    _knock_live_doors(routes, srv, bob, running)  # recording
+    with srv.client() as c:
+        assert c.get("/api/live/status").json()["recording"] is True
+        assert c.post("/api/live/stop", json={"keep_connected": True}).json()["session_id"] \
+            == running

@@ -1,12 +1,14 @@
-"""Live capture: start/stop from a serial port or the emulator, status, and the WebSocket.
+"""Live capture: connect the suit (a serial port or the emulator), the pre-recording check and
+guided calibration, record, mark, stop; status and the WebSocket.
 
-Starting a capture is for clinicians; operating a running one (the pre-recording check — the
-patient's per-module motion —, the guided calibration, markers, stop) is for the clinician who
-started it, its owner, alone: anyone else gets a 403 that names nothing of it. A running
-capture's data (status, the WebSocket, its 3D view) is for whoever may view its session — its
-owner, colleagues it is granted to, a review link to it.
-Each WebSocket message is checked against the session it carries, so a stream that outlives
-one capture never shows the next to someone it is not for.
+Connecting is for clinicians, on an allowed port only (``app.live_ports``); the clinician who
+connected owns the capture until it is disconnected, and operating it (the check — the
+patient's per-module motion —, the calibration, recording, markers, stop) is theirs alone:
+anyone else gets a 403 that names nothing of it. Its data (status, the WebSocket, the 3D view)
+is its owner's and, while it records, also for whoever may view the session — colleagues it
+is granted to, a review link to it. Each WebSocket message is checked against the connection
+and session it carries, so a stream that outlives one capture never shows the next to someone
+it is not for.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ def _manager(st: AppState) -> Any:
 
 #: what anyone but a running capture's owner learns from its controls: nothing of it
 NOT_YOURS = "another clinician's live capture is running: only they can operate it"
+BUSY = "a live capture is running: one at a time (the suit has one radio link)"
 
 
 def _owned(st: AppState, who: Principal) -> Any:
@@ -57,22 +60,76 @@ def _owned(st: AppState, who: Principal) -> Any:
     return m
 
 
+def _subject_id(st: AppState, who: Principal, code: str | None) -> str | None:
+    if not code:
+        return None
+    with st.db.session() as s:
+        subj = s.scalar(select(Subject).where(Subject.code == code))
+        if subj is None:
+            subj = Subject(code=code, created_by=who.id)
+            s.add(subj)
+            s.flush()
+        return str(subj.id)
+
+
+class ConnectIn(BaseModel):
+    port: str | None = None
+    xbee_mode: Literal["at", "api1", "api2"] | None = None
+
+
+@router.post("/connect", status_code=201)
+def connect_live(body: ConnectIn, st: State, who: Clinician) -> dict[str, Any]:
+    """Open the link to the suit for the pre-recording check, the guided calibration and the
+    live view; nothing is stored until ``/record``. The connecting clinician owns the capture
+    until it is disconnected (``/stop``)."""
+    port = resolve_port(body.port, st.settings)  # before anything is opened
+    try:
+        _manager(st).connect(port, body.xbee_mode or st.settings.xbee_mode, who.id)
+    except RuntimeError as e:
+        raise ApiError(409, "live_busy", str(e)) from e
+    except (OSError, ValueError) as e:
+        raise ApiError(400, "bad_port", f"cannot connect on {port}: {e}") from e
+    return {"port": port, "connected": True}
+
+
+class RecordIn(BaseModel):
+    subject_code: str | None = Field(default=None, pattern=SUBJECT_CODE_PATTERN)
+
+
+@router.post("/record", status_code=201)
+def record_live(body: RecordIn, request: Request, st: State, who: Clinician
+                ) -> dict[str, Any]:
+    """Start recording on the connected suit: a new session, its journal from now on."""
+    from app.live import NotConnectedError
+
+    m = _owned(st, who)
+    subject_id = _subject_id(st, who, body.subject_code)
+    try:
+        sid = m.record(subject_id)
+    except NotConnectedError as e:
+        raise ApiError(409, "not_connected", str(e)) from e
+    except RuntimeError as e:
+        raise ApiError(409, "live_busy", str(e)) from e
+    audit.record(st, who, "live_start", sid, request, port=m.port)
+    return {"session_id": sid, "port": m.port}
+
+
 @router.post("/start", status_code=201)
 def start_live(body: StartIn, request: Request, st: State, who: Clinician
                ) -> dict[str, Any]:
-    port = resolve_port(body.port, st.settings)  # before anything is opened or stored
-    subject_id = None
-    if body.subject_code:
-        with st.db.session() as s:
-            subj = s.scalar(select(Subject).where(Subject.code == body.subject_code))
-            if subj is None:
-                subj = Subject(code=body.subject_code, created_by=who.id)
-                s.add(subj)
-                s.flush()
-            subject_id = subj.id
+    """Connect and record in one call (an API client's form; the page connects, checks,
+    calibrates, then records)."""
+    m = _manager(st)
+    mine = m.active and m.owner == who.id
+    if m.active and (not mine or m.recording):  # before anything is stored; no details
+        raise ApiError(409, "live_busy", BUSY)
+    # before anything is opened or stored: an allowed port (connected: the one in use)
+    port = m.port if mine and not body.port else resolve_port(body.port, st.settings)
+    if mine and port != m.port:
+        raise ApiError(409, "live_busy", f"connected on {m.port}, not {port}: stop first")
     try:
-        sid = _manager(st).start(port, body.xbee_mode or st.settings.xbee_mode, who.id,
-                                 subject_id)
+        subject_id = _subject_id(st, who, body.subject_code)
+        sid = m.start(port, body.xbee_mode or st.settings.xbee_mode, who.id, subject_id)
     except RuntimeError as e:
         raise ApiError(409, "live_busy", str(e)) from e
     except (OSError, ValueError) as e:
@@ -91,14 +148,28 @@ def live_ports(st: State, who: Clinician) -> list[dict[str, Any]]:
             for p in allowed_ports(st.settings)]
 
 
+class StopIn(BaseModel):
+    keep_connected: bool = Field(default=False, description="end the recording only: the "
+                                 "suit stays connected for the next one")
+    session_id: str | None = Field(default=None, description="stop only this recording "
+                                   "(409 if it is not the one running)")
+
+
 @router.post("/stop")
-def stop_live(request: Request, st: State, who: Clinician) -> dict[str, Any]:
+def stop_live(request: Request, st: State, who: Clinician, body: StopIn | None = None
+              ) -> dict[str, Any]:
+    """End the recording (it is stored and analysed) and disconnect the suit, or with
+    ``keep_connected`` only the recording. ``session_id`` is the recording stopped, or null
+    when the suit was only connected."""
+    body = body or StopIn()
     try:
-        sid = _owned(st, who).stop()
+        sid = _owned(st, who).stop(disconnect=not body.keep_connected,
+                                   session_id=body.session_id)
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
-    audit.record(st, who, "live_stop", sid, request)
-    return {"session_id": sid}
+    if sid is not None:
+        audit.record(st, who, "live_stop", sid, request)
+    return {"session_id": sid, "connected": _manager(st).active}
 
 
 class MarkerIn(BaseModel):
@@ -109,10 +180,11 @@ class MarkerIn(BaseModel):
 def live_marker(body: MarkerIn, request: Request, st: State, who: Clinician
                 ) -> dict[str, Any]:
     """Mark the current moment of the running capture (stored with the session)."""
-    snap = _owned(st, who).snapshot
-    if not _manager(st).active or snap.session_id is None:
-        raise ApiError(409, "not_running", "no live capture is running")
-    if snap.time_s is None:
+    m = _owned(st, who)
+    snap = m.snapshot
+    if not m.recording:
+        raise ApiError(409, "not_running", "no recording is running: nothing to mark")
+    if snap.session_id != m.session_id or snap.time_s is None:
         raise ApiError(409, "no_data", "no frame has arrived yet: nothing to mark")
     event = {"t_s": round(snap.time_s, 4), "label": body.label, "by": who.id}
     with st.db.session() as s:
@@ -190,22 +262,33 @@ def live_check(st: State, who: Clinician) -> dict[str, Any]:
 
 @router.get("/status")
 def live_status(st: State, who: CurrentPrincipal) -> dict[str, Any]:
-    """Whether a capture runs and, if ``who`` may view it, its newest state (a clinician
-    sees only that another clinician's capture is running)."""
+    """Whether the suit is connected (``active``), whether it records, and — if ``who`` may
+    see it — its newest state and whether ``who`` operates it (``mine``). A clinician sees only
+    that another clinician's capture is running."""
     m = _manager(st)
     snap = m.snapshot
     if not may_see_live(st, who, snap.session_id):
         if not who.clinical:
             raise ApiError(403, "review_only", "this review link is for another session")
         return {"active": m.active, "withheld": True}
-    return {"active": m.active, **snap.to_json()}
+    out = {"active": m.active, **snap.to_json(), "connected": m.active,
+           "recording": m.recording, "mine": m.active and m.owner == who.id}
+    if out["mine"]:
+        out["port"] = m.port
+    return out
 
 
 def may_see_live(st: AppState, who: Principal, session_id: str | None) -> bool:
-    """May ``who`` see the live state of ``session_id`` (None: the link streams with no
-    capture, which only clinicians see)?"""
-    if session_id is None:
-        return who.clinical
+    """May ``who`` see the live state that carries ``session_id``? Nothing connected: the
+    idle state, clinicians. Connected: its owner; while it records, also whoever may view
+    the session (grantees, a review link to it) — a link not recording is its owner's alone."""
+    m = st.live
+    if m is None or not m.active:
+        return who.clinical and who.session_scope is None
+    if who.session_scope is None and who.clinical and who.id == m.owner:
+        return True
+    if session_id is None or session_id != m.session_id:
+        return False
     try:
         with st.db.session() as s:
             check_session(s, who, session_id, "view")
@@ -233,10 +316,12 @@ async def live_ws(ws: WebSocket, display_hz: Annotated[float, Query(gt=0, le=60)
     if who.session_scope is not None and who.session_scope != running:
         await ws.close(code=1008, reason="this review link is not for the running capture")
         return
-    if running is not None and not await asyncio.to_thread(may_see_live, st, who, running):
+    if not await asyncio.to_thread(may_see_live, st, who, running):
         await ws.close(code=1008, reason=NOT_YOURS)  # before accept: HTTP 403
         return
-    allowed: dict[str | None, bool] = {}
+    # what this socket may see, per connection and session the stream carries (a later
+    # connection may be another clinician's)
+    allowed: dict[tuple[int, str | None], bool] = {}
     await ws.accept()
     st.sockets.add(who, ws)
     period = 1.0 / display_hz
@@ -249,10 +334,10 @@ async def live_ws(ws: WebSocket, display_hz: Annotated[float, Query(gt=0, le=60)
                 await asyncio.sleep(origin + (tick + 1) * period - time.monotonic())
                 continue
             snap = st.live.snapshot if st.live is not None else None
-            sid = snap.session_id if snap else None
-            if sid not in allowed:  # once per session the stream carries
-                allowed[sid] = await asyncio.to_thread(may_see_live, st, who, sid)
-            body = snap.to_json() if snap and allowed[sid] else {"withheld": True}
+            key = (snap.link_id, snap.session_id) if snap else (0, None)
+            if key not in allowed:  # once per connection and session the stream carries
+                allowed[key] = await asyncio.to_thread(may_see_live, st, who, key[1])
+            body = snap.to_json() if snap and allowed[key] else {"withheld": True}
             await ws.send_json({"display_tick": tick, **body})
             last_tick = tick
             await ws.receive_text()  # the acknowledgement

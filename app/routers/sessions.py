@@ -310,6 +310,7 @@ async def attach_full_rate(session_id: str, request: Request, st: State,
         if sess.source_format != "live":
             raise ApiError(409, "not_live", "only a live session takes a full-rate recording")
         live_cfg = dict(sess.device_config or {})
+        zero = (sess.import_report or {}).get("device_time_zero_s")  # the session's clock
     form = await read_multipart(request, st.store, st.settings.max_upload_bytes)
     try:
         if len(form.files) != 1:
@@ -324,7 +325,12 @@ async def attach_full_rate(session_id: str, request: Request, st: State,
         if live_cfg and cfg.get("device_id") != live_cfg.get("device_id"):
             raise ApiError(422, "other_device", f"{f.filename} comes from device "
                            f"{cfg.get('device_id')}, the session from {live_cfg.get('device_id')}")
-        store_recording(st, session_id, result.recording,
+        recording = result.recording
+        if isinstance(zero, int | float):  # on the live session's clock, as its markers are
+            from app.live import on_session_clock
+
+            recording = on_session_clock(recording, float(zero))
+        store_recording(st, session_id, recording,
                         source="device full-rate recording",
                         name="recording-fullrate.gaitdash.zip")
         raw = st.store.put_file(session_id, "device-fullrate" + (Path(f.filename).suffix

@@ -86,16 +86,17 @@ async def open_session_viewer(session_id: str, request: Request, st: State,
 async def open_live_viewer(request: Request, st: State, who: CurrentPrincipal
                            ) -> dict[str, Any]:
     """A 3D viewer that follows the running live capture."""
-    sid = st.live.session_id if st.live is not None and st.live.active else None
-    if sid is None or (who.session_scope is not None and sid != who.session_scope):
-        if not who.clinical:
-            raise ApiError(403, "review_only", "this review link is not for the running "
-                           "capture")
-        raise ApiError(409, "not_running", "no live capture is running")
     from app.routers.live import NOT_YOURS, may_see_live
 
-    if not await asyncio.to_thread(may_see_live, st, who, sid):  # no id, no owner
+    active = st.live is not None and st.live.active
+    sid = st.live.session_id if st.live is not None and active else None
+    if not who.clinical and (sid is None or sid != who.session_scope):
+        raise ApiError(403, "review_only", "this review link is not for the running capture")
+    if active and not await asyncio.to_thread(may_see_live, st, who, sid):  # no id, no owner
         raise ApiError(403, "forbidden", NOT_YOURS)
+    if sid is None:
+        raise ApiError(409, "not_running", "no recording is running: the 3D view follows "
+                       "a recording")
     height = await asyncio.to_thread(_live_height, st, who, sid)
     await asyncio.to_thread(record, st, who, "view_3d", sid, request, live=True)
     viewer = await asyncio.to_thread(

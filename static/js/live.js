@@ -1,7 +1,9 @@
-// The live view: link health always in sight, the pre-recording check, the 3D model that
-// follows the patient, the last 10 s of the six joints, recording start/stop and markers.
-// `watch` (a session id): the same picture read-only — no suit controls, no check — for a
-// colleague or a review link looking on; `onEnd()` when that capture is over.
+// The live view, its workflow in order: connect the suit → the pre-recording check →
+// calibration where needed → record → stop (live_steps.js shows where it stands). Link health
+// always in sight (the truth: "not connected" shows no stale rates), the 3D model that follows
+// the patient while recording, the last 10 s of the six joints (time from the recording's
+// start), markers. `watch` (a session id): the same picture read-only — no suit controls, no
+// check — for a colleague or a review link looking on; `onEnd()` when that capture is over.
 import { getJSON, postJSON } from "./api.js";
 import { closedForAuth } from "./principal.js";
 import { h } from "./dom.js";
@@ -10,6 +12,7 @@ import { draw, timeLayout, purge, isDrawn } from "./plots.js";
 import { Viewer } from "./viewer.js";
 import { renderCheck, calibrationOffer, modulesToCalibrate } from "./live_check.js";
 import { calibrationPanel } from "./calibration.js";
+import { liveSteps } from "./live_steps.js";
 
 const DISPLAY_HZ = 20;
 const WINDOW_S = 10;
@@ -18,7 +21,10 @@ const LINK_TIMEOUT_MS = 1000;
 
 export function mountLive(root, { watch = null, onEnd = () => {}, operable = false } = {}) {
   let alive = true;
-  let running = false;
+  let connected = false;  // the suit's link is open (this page's owner's, or the watched one)
+  let recording = false;  // … and a session is being recorded
+  let lastCheck = null;  // the newest pre-recording check (null: none yet since connecting)
+  let savedId = null;  // the session the last Stop saved
   let sessionId = null;
   let calibrated = null;
   let ws = null;
@@ -52,8 +58,16 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   });
   const check = h("section", { id: "live-check", class: "card check-card" }, calPanel.el, checkBody, offer.el);
   const subject = h("input", { type: "text", id: "live-subject", placeholder: "subject code", size: 12 });
-  const connect = h("button", { id: "live-connect", class: "button primary", type: "button" }, "Connect and record");
+  const portSelect = h("select", { id: "live-port", "aria-label": "Serial port" });
+  const portLabel = h("label", { hidden: true }, "Port ", portSelect);
+  const connect = h("button", { id: "live-connect", class: "button primary", type: "button" }, "Connect");
+  const disconnect = h("button", { id: "live-disconnect", class: "button", type: "button", hidden: true }, "Disconnect");
+  const record = h("button", { id: "live-record", class: "button primary", type: "button", disabled: true,
+    title: "enabled when the pre-recording check has passed" }, "● Record");
+  const recordAnyway = h("button", { id: "live-record-anyway", class: "button", type: "button", hidden: true,
+    title: "record although the pre-recording check has not passed (it says why)" }, "Record anyway");
   const stop = h("button", { id: "live-stop", class: "button danger", type: "button", hidden: true }, "■ Stop recording");
+  const steps = liveSteps();
   const markLabel = h("input", { type: "text", id: "live-marker-label", value: "event", size: 10, "aria-label": "Marker label" });
   const mark = h("button", { id: "live-marker", class: "button", type: "button", disabled: true }, "+ Marker");
   const msg = h("span", { id: "live-status", role: "status", "aria-live": "polite" });
@@ -86,8 +100,9 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
     watch ? h("p", { class: "live-controls muted", id: "live-watching" }, "Live, as it is "
       + "recorded (read-only). The recorded session opens here when the recording stops.",
     operable ? [" ", h("a", { href: "#/live" }, "Stop or mark it on the Live page")] : null)
-      : h("div", { class: "live-controls" }, h("label", {}, "Subject ", subject), connect, stop,
-        h("span", { class: "marker-group" }, markLabel, mark), msg),
+      : [h("div", { class: "live-controls" }, portLabel, connect, disconnect,
+        h("label", {}, "Subject ", subject), record, recordAnyway, stop,
+        h("span", { class: "marker-group" }, markLabel, mark), msg), steps.el],
     h("div", { class: "live-grid" }, watch ? null : check,
       h("section", { class: "live-3d" }, viewerBox,
         h("p", { class: "caption" }, "The model follows the patient by itself. Left blue, right red.")),
@@ -96,18 +111,20 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   // ---- link health: redrawn on every message and by a watchdog, so silence shows as loss
   function renderLink() {
     const silent = performance.now() - lastMsg > LINK_TIMEOUT_MS;
-    const l = lastLink || {};
-    const lost = running && (silent || l.state !== "open");
-    link.className = `link-bar ${lost ? "lost" : running ? "good" : "idle"}`;
+    const l = (connected && lastLink) || {};  // not connected: no stale rates shown as the link's
+    const lost = connected && (silent || l.state !== "open");
+    link.className = `link-bar ${lost ? "lost" : connected ? "good" : "idle"}`;
     const item = (k, v, idAttr) => h("span", { class: "link-item", id: idAttr }, h("span", { class: "muted" }, `${k} `), v);
     link.replaceChildren(...[
-      h("strong", { class: "link-state" }, lost ? "LINK LOST" : running ? "LINK OK" : "not connected"),
+      h("strong", { class: "link-state" }, lost ? "LINK LOST" : connected ? "LINK OK" : "not connected"),
+      connected ? h("span", { class: `link-item${recording ? " rec" : ""}`, id: "live-recording" },
+        recording ? "● recording" : "not recording") : null,
       item("link", l.state || "—"),
       item("frames/s", Number.isFinite(l.frames_per_s) ? l.frames_per_s.toFixed(1) : "—", "live-frames"),
       item("dropped frames", l.dropped_frames ?? "—"), item("CRC errors", l.crc_errors ?? "—"),
       item("reconnects", l.reconnects ?? "—"),
-      running ? magneticItem() : null,
-      running && gyroSaturated.length ? saturationItem() : null,
+      connected ? magneticItem() : null,
+      connected && gyroSaturated.length ? saturationItem() : null,
       lost && silent && lastMsg ? item("no data for", `${((performance.now() - lastMsg) / 1000).toFixed(1)} s`) : null,
     ].filter(Boolean));
   }
@@ -149,6 +166,11 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       ws.send("ack");
       let m;
       try { m = JSON.parse(ev.data); } catch { return; }
+      if (m.withheld) return;  // another clinician's capture: nothing of it
+      if (m.connected === false) {  // nothing connected: no link to show, not the last one seen
+        if (lastLink && !watch) { lastLink = null; renderLink(); }
+        return;
+      }
       if (!m.link) return;  // no capture yet: nothing but the tick
       // the server sends its newest state every display tick, new or not: silence is no
       // new frame, not no message
@@ -160,7 +182,8 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
       if (m.session_id) sessionId = m.session_id;
       // a new capture starts a new picture (the first messages may still carry the old one)
       if (m.session_id !== plotSession) { plotSession = m.session_id; buffer = []; resetPlots(); }
-      if (running && m.tick !== lastTick && m.joints && Object.keys(m.joints).length) {
+      if (connected && m.tick !== lastTick && m.time_s !== null && m.joints
+        && Object.keys(m.joints).length) {
         lastTick = m.tick;
         buffer.push(m);
       }
@@ -246,14 +269,18 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
     }
     if (!alive) return;
     // 403 for a review link: no capture of its session runs any more
-    if (!st || !st.active || (st.session_id && st.session_id !== watch)) {
-      setRunning(false);
+    if (!st || !st.active || !st.recording || (st.session_id && st.session_id !== watch)) {
+      setState(false, false);
       onEnd();
       return;
     }
     if (st.link) lastLink = { ...lastLink, ...st.link };
-    setRunning(true);
+    setState(true, true);
     pollTimer = setTimeout(pollWatched, 1000);
+  }
+
+  function showCheckText(...body) {
+    checkBody.replaceChildren(h("h2", {}, "Pre-recording check"), ...body);
   }
 
   async function poll() {
@@ -262,105 +289,165 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
     try {
       const st = await getJSON("/api/live/status");
       if (gen !== generation) throw new Error("stale");
-      if (st.session_id) sessionId = st.session_id;
-      if (st.link) lastLink = { ...lastLink, ...st.link };
-      withheld = Boolean(st.withheld);
+      // another clinician's capture (withheld), or one shared with this account: not ours to run
+      withheld = Boolean(st.withheld || (st.active && st.mine === false));
       if (!withheld && !ws && !socketTimer) openSocket();
-      if (st.withheld) {  // another clinician's capture, not shared with this account
-        setRunning(false);
+      if (withheld) {
+        setState(false, false);
         need = [];
         offer.update(need, null);
-        checkBody.replaceChildren(h("h2", {}, "Pre-recording check"),
-          h("p", { id: "live-withheld" }, "Another clinician's live capture is running on this "
-            + "server; it is shown only to them and to whom they share it with. A new capture "
-            + "can start once it stops."));
-      } else setRunning(Boolean(st.active));
-      if (st.active && !st.withheld) {
-        if (calibrated === null && sessionId) loadCalibration();
+        connect.disabled = true;
+        showCheckText(h("p", { id: "live-withheld" }, "Another clinician's live capture is running on this "
+          + "server; it is shown only to them and to whom they share it with. A new capture "
+          + "can start once it stops."));
+      } else {
+        connect.disabled = false;
+        if (st.session_id) sessionId = st.session_id;
+        if (st.link) lastLink = { ...lastLink, ...st.link };
+        setState(Boolean(st.active), Boolean(st.active && st.recording));
+      }
+      if (connected && !recording && !withheld) {
         const c = await getJSON("/api/live/check");
         if (gen === generation) {
+          lastCheck = c;
+          // the calibrations the fusion uses now: the check's word per module
+          calibrated = Object.values(c.modules || {}).filter((m) => m.calibration
+            && m.calibration !== "missing").map((m) => m.module);
           renderCheck(checkBody, c, calibrated);
           need = modulesToCalibrate(c, calibrated);
           offer.update(need, calPanel.busy());
         }
-      } else {
+      } else if (recording) {
+        offer.update([], null);
+        showCheckText(h("p", { id: "live-check-paused" }, "Recording. The check ran before it; "
+          + "stop the recording to check again before the next one."));
+      } else if (!withheld) {
         need = [];
+        lastCheck = null;
         offer.update(need, null);
-        checkBody.replaceChildren(h("h2", {}, "Pre-recording check"),
-          h("p", {}, "The suit is not connected. Put the modules on, switch them on, then "
-            + "press “Connect and record”."));
+        showCheckText(h("p", {}, "The suit is not connected. Put the modules on, switch them "
+          + "on, then press “Connect”: the check runs before anything is recorded."));
       }
     } catch (e) {
       if (e.status !== 409 && e.message !== "stale") {  // 409: stopped between the two requests; next poll says so
-        checkBody.replaceChildren(h("h2", {}, "Pre-recording check"),
-          h("p", { class: "error-text" }, `Check not available: ${e.message}`));
+        showCheckText(h("p", { class: "error-text" }, `Check not available: ${e.message}`));
       }
     }
+    updateControls();
     clearTimeout(pollTimer);  // refreshCheck may have run a poll beside this one
     if (alive) pollTimer = setTimeout(poll, 1000);
   }
   function refreshCheck() { clearTimeout(pollTimer); poll(); }
 
-  // the scene may not exist for a moment after the start: retry while the capture runs
+  // the scene may not exist for a moment after the start: retry while recording
   async function openViewer() {
     viewer = new Viewer(viewerBox, "/api/live/viewer");
     const mine = viewer;
-    if (!(await mine.open()) && running && viewer === mine && alive) {
+    if (!(await mine.open()) && recording && viewer === mine && alive) {
       mine.close(); viewer = null;
-      setTimeout(() => { if (running && !viewer && alive) openViewer(); }, 2000);
+      setTimeout(() => { if (recording && !viewer && alive) openViewer(); }, 2000);
     }
   }
 
-  async function loadCalibration() {
-    try {
-      const s = await getJSON(`/api/sessions/${sessionId}`);
-      calibrated = s.calibrated_modules || [];
-    } catch { calibrated = null; }
+  // the buttons follow the state: Record waits for the check, markers for a recording
+  function updateControls() {
+    if (watch) return;
+    const ready = Boolean(lastCheck && lastCheck.ready);
+    connect.hidden = connected; disconnect.hidden = !connected || recording;
+    portLabel.hidden = connected || portSelect.options.length < 2;
+    record.hidden = recording; record.disabled = !connected || !ready || withheld;
+    recordAnyway.hidden = !connected || recording || ready || !lastCheck;
+    stop.hidden = !recording; mark.disabled = !recording; subject.disabled = recording;
+    steps.update({ connected, check: lastCheck, need, recording, saved: savedId });
   }
 
-  function setRunning(on) {
-    if (on === running) return;
-    running = on;
-    connect.hidden = on; stop.hidden = !on; mark.disabled = !on; subject.disabled = on;
-    if (on) {
+  function setState(on, rec) {
+    if (on === connected && rec === recording) return;
+    const wasRecording = recording;
+    connected = on; recording = on && rec;
+    if (!connected) { lastCheck = null; lastLink = null; }
+    if (recording) {
       plotNote.textContent = "Joint angles appear once the subject has stood still for the alignment.";
       if (!viewer) openViewer();
-    } else if (calPanel.busy()) calPanel.cancel();  // no frames arrive any more
-    if (!on && viewer) {
+    } else if (calPanel.busy() && (!connected || wasRecording)) calPanel.cancel();  // no frames arrive any more
+    if (!recording && viewer) {
       viewer.close(); viewer = null;
-      viewerBox.replaceChildren(h("div", { class: "viewer-placeholder" }, "Not connected."));
+      viewerBox.replaceChildren(h("div", { class: "viewer-placeholder" }, connected
+        ? "The 3D view follows the patient while recording." : "Not connected."));
+    } else if (!recording && !viewer && connected) {
+      viewerBox.replaceChildren(h("div", { class: "viewer-placeholder" },
+        "The 3D view follows the patient while recording."));
     }
+    updateControls();
     renderLink();
+  }
+
+  async function loadPorts() {
+    try {
+      const ports = await getJSON("/api/live/ports");
+      portSelect.replaceChildren(...ports.map((p) => h("option", { value: p.device, selected: p.configured },
+        `${p.device} — ${p.description}`)));
+    } catch { portSelect.replaceChildren(); }
+    updateControls();
   }
 
   connect.addEventListener("click", async () => {
     connect.disabled = true;
     generation += 1;
-    msg.textContent = "Connecting…";
+    msg.className = ""; msg.textContent = "Connecting…";
     try {
-      const r = await postJSON("/api/live/start", subject.value.trim() ? { subject_code: subject.value.trim() } : {});
-      sessionId = r.session_id; calibrated = null;
-      msg.textContent = `Recording from ${r.port}.`;
-      setRunning(true);
-      loadCalibration();
+      const r = await postJSON("/api/live/connect", portSelect.value ? { port: portSelect.value } : {});
+      msg.textContent = `Connected to ${r.port}: the pre-recording check runs.`;
+      calibrated = null; lastCheck = null; savedId = null;
+      setState(true, false);
     } catch (e) {
-      msg.textContent = e.status === 409 ? "Already running — showing it." : `Cannot connect: ${e.message}`;
+      msg.textContent = e.status === 409 ? "The suit is connected already — showing it." : `Cannot connect: ${e.message}`;
       msg.className = e.status === 409 ? "" : "error-text";
-    } finally { connect.disabled = false; }
+    } finally { connect.disabled = false; refreshCheck(); }
   });
-  stop.addEventListener("click", async () => {
-    stop.disabled = true;
+  async function startRecording() {
+    record.disabled = true; recordAnyway.disabled = true;
     generation += 1;
     if (calPanel.busy()) await calPanel.cancel();
     try {
-      const r = await postJSON("/api/live/stop", {});
-      setRunning(false);
+      const r = await postJSON("/api/live/record", subject.value.trim() ? { subject_code: subject.value.trim() } : {});
+      sessionId = r.session_id;
+      msg.className = ""; msg.textContent = `Recording from ${r.port}.`;
+      setState(true, true);
+    } catch (e) {
+      msg.className = "error-text"; msg.textContent = `Cannot record: ${e.message}`;
+    } finally { recordAnyway.disabled = false; updateControls(); refreshCheck(); }
+  }
+  record.addEventListener("click", startRecording);
+  recordAnyway.addEventListener("click", startRecording);
+  stop.addEventListener("click", async () => {
+    stop.disabled = true;
+    generation += 1;
+    try {
+      // the suit stays connected: the next trial can be checked and recorded
+      const r = await postJSON("/api/live/stop", { keep_connected: true, session_id: sessionId });
+      savedId = r.session_id;
+      setState(Boolean(r.connected), false);
       msg.className = "ok-text";
       msg.replaceChildren("Recording saved. ", h("a", { href: `#/session/${r.session_id}`, id: "live-session-link" },
         "Open session"));
     } catch (e) {
       msg.className = "error-text"; msg.textContent = `Cannot stop: ${e.message}`;
-    } finally { stop.disabled = false; }
+    } finally { stop.disabled = false; refreshCheck(); }
+  });
+  disconnect.addEventListener("click", async () => {
+    disconnect.disabled = true;
+    generation += 1;
+    if (calPanel.busy()) await calPanel.cancel();
+    try {
+      await postJSON("/api/live/stop", {});
+      setState(false, false);
+      msg.className = "";
+      msg.replaceChildren("Disconnected.", ...(savedId ? [" ", h("a", { href: `#/session/${savedId}`,
+        id: "live-session-link" }, "Open the recorded session")] : []));
+    } catch (e) {
+      msg.className = "error-text"; msg.textContent = `Cannot disconnect: ${e.message}`;
+    } finally { disconnect.disabled = false; refreshCheck(); }
   });
   mark.addEventListener("click", async () => {
     try {
@@ -372,7 +459,7 @@ export function mountLive(root, { watch = null, onEnd = () => {}, operable = fal
   renderLink();
   initPlots();
   openSocket();
-  if (watch) pollWatched(); else poll();
+  if (watch) pollWatched(); else { loadPorts(); poll(); }
   const flushTimer = setInterval(flush, 100);
   const watchdog = setInterval(renderLink, 250);
   return () => {

@@ -76,7 +76,10 @@ export function modulesToCalibrate(check, calibrated) {
   return out;
 }
 
-function calCell(state) {
+function calCell(state, source) {
+  if (state === "ok" && source === "emulator") {
+    return level("ok", "ok", "the emulated suit's own figure-eight calibration, consistent with today's field");
+  }
   if (state === "ok") return level("ok", "ok", "calibration stored and consistent with today's field");
   if (state === "stale") return level("warn", "stale", "old, or today's field disagrees with it: repeat the figure-eight");
   if (state === "missing") return level("bad", "missing", "no calibration stored: do the figure-eight");
@@ -94,7 +97,7 @@ export function renderCheck(box, check, calibrated) {
     return h("tr", { class: `side-${sideOf(seg)}`, "data-module": code },
       h("th", { scope: "row" }, `${code} `, h("span", { class: "muted" }, label(seg))),
       presentCell(m), stillCell(m), gravityCell(m), fieldCell(m),
-      calCell(calibrationState(mods[seg], code, calibrated)));
+      calCell(calibrationState(mods[seg], code, calibrated), m.calibration_source));
   });
   box.replaceChildren(
     h("h2", {}, "Pre-recording check ", h("span", { class: `badge ${check.ready ? "state-ready" : "state-failed"}`,

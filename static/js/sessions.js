@@ -1,6 +1,7 @@
 // The sessions page: find a session (search, subject, state, date range) and upload a new
 // recording with one progress bar that covers both the bytes and the server's analysis.
-import { getJSON, query, TERMINAL_STATES, jobFraction } from "./api.js";
+import { getJSON, postJSON, query, TERMINAL_STATES, jobFraction } from "./api.js";
+import { current } from "./principal.js";
 import { h, clear, debounce, formatDate } from "./dom.js";
 import { mountUpload } from "./upload.js";
 
@@ -70,10 +71,33 @@ export function mountSessions(root) {
         onkeydown: (ev) => { if (ev.key === "Enter") open(); } },
       h("td", {}, formatDate(s.recorded_at)), h("td", {}, s.subject_code || "—"),
       h("td", { class: "file" }, s.source_filename || "—"), h("td", {}, s.source_format),
-      h("td", {}, stateCell(s))));
+      h("td", {}, stateCell(s), recordingControls(s))));
     }
     status.textContent = sessions.length ? `${sessions.length} session(s). Click a row to open.`
       : "No sessions match.";
+  }
+
+  // a recording runs on the server whatever became of the page that started it (closed,
+  // another computer): the list says so, and its owner can stop it from here
+  function recordingControls(s) {
+    if (s.state !== "recording") return null;
+    const me = current();
+    const live = h("a", { href: "#/live", class: "small", onclick: (ev) => ev.stopPropagation() }, "live view");
+    if (!me || me.id !== s.owner) return [" ", live];
+    const stop = h("button", { class: "button danger small stop-recording", type: "button",
+      "data-session": s.id, title: "stop this recording: it is saved and analysed" }, "■ Stop");
+    stop.addEventListener("click", async (ev) => {
+      ev.stopPropagation();
+      stop.disabled = true;
+      try {
+        await postJSON("/api/live/stop", { session_id: s.id });
+        status.textContent = "Recording stopped: it is being analysed.";
+      } catch (e) {
+        status.textContent = `Could not stop the recording: ${e.message}`;
+      }
+      refresh();
+    });
+    return [" ", stop, " ", live];
   }
 
   const refreshSoon = debounce(refresh, 300);

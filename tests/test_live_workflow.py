@@ -1,0 +1,88 @@
+"""The live workflow of issue 15, finding 11, through the API of a real server on the
+emulated suit (``serve --emulator``): connect → the pre-recording check (it passes on the
+emulated patient's stand, with the emulated modules' own calibrations) → record → stop.
+
+Before, the one call started recording at once (the check came after), the check could not
+pass (the emulator walked on from the server's start; no calibrations), the session's clock
+was the device's (the server's uptime), the link's last rates were shown after Stop.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from _server import ServerProcess, wait_ready
+
+MODULES = [f"M{i}" for i in range(1, 8)]
+
+
+def _until(get: Any, cond: Any, timeout_s: float, what: str) -> Any:
+    """Poll ``get()`` until ``cond(value)``: the value (AssertionError with the last one)."""
+    deadline = time.monotonic() + timeout_s
+    value = get()
+    while not cond(value):
+        assert time.monotonic() < deadline, f"{what}: {value}"
+        time.sleep(0.25)
+        value = get()
+    return value
+
+
+def _status(c: httpx.Client) -> dict[str, Any]:
+    return dict(c.get("/api/live/status").json())
+
+
+def test_connect_check_record_stop_in_that_order(tmp_path: Path) -> None:
+    with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
+        r = c.post("/api/live/connect", json={})
+        assert r.status_code == 201, r.text
+        assert c.post("/api/live/connect", json={}).status_code == 409  # one link
+        assert c.post("/api/live/marker", json={}).status_code == 409  # nothing recorded
+        check = _until(lambda: c.get("/api/live/check").json(), lambda x: x.get("ready"), 60,
+                       "the pre-recording check never passed on the emulated patient")
+        assert {m["module"] for m in check["modules"].values()} == set(MODULES)
+        assert all(m["still"] and m["calibration"] == "ok"
+                   and m["calibration_source"] == "emulator" for m in check["modules"].values())
+        assert c.get("/api/sessions").json() == []  # the check ran before anything is stored
+        st = _status(c)
+        assert st["connected"] and not st["recording"] and st["mine"]
+
+        sid = c.post("/api/live/record", json={"subject_code": "WF-1"}).json()["session_id"]
+        assert c.post("/api/live/record", json={}).status_code == 409  # one at a time
+        assert [s["state"] for s in c.get("/api/sessions").json()] == ["recording"]
+        st = _until(lambda: _status(c), lambda x: x["session_id"] == sid
+                    and x["time_s"] is not None, 30, "no frame recorded")
+        assert st["recording"] and 0 <= st["time_s"] < 5  # the recording's clock starts at 0
+        # the emulated patient walks the protocol (ten steps, the alignment step, a stand)
+        _until(lambda: _status(c), lambda x: (x["time_s"] or 0) > 4 and max(
+            x["joints"].get("left_knee", [0])) > 30, 60, "the emulated patient never walked")
+        marker = c.post("/api/live/marker", json={"label": "mid-walk"})
+        assert marker.status_code == 201, marker.text
+        t_marker = marker.json()["t_s"]
+        _until(lambda: _status(c), lambda x: x["time_s"] > 16, 60, "the walk did not end")
+
+        stopped = c.post("/api/live/stop", json={"keep_connected": True, "session_id": sid})
+        assert stopped.json() == {"session_id": sid, "connected": True}, stopped.text
+        st = _status(c)
+        assert st["connected"] and not st["recording"] and st["session_id"] is None
+        assert c.get("/api/live/check").status_code == 200  # ready for the next trial
+        assert c.post("/api/live/stop", json={"session_id": sid}).status_code == 409
+        gone = c.post("/api/live/stop", json={})  # disconnect
+        assert gone.json() == {"session_id": None, "connected": False}
+        st = _status(c)
+        assert not st["connected"] and st["link"] == {} and st["frames"] == 0  # no stale link
+        assert c.get("/api/live/check").status_code == 409
+
+        detail = wait_ready(c, sid)
+        assert detail["state"] == "ready" and detail["withheld"] == {}, detail
+        assert detail["calibrated_modules"] == MODULES
+        timeline = detail["timeline"]
+        assert timeline["t0"] == 0.0 and 16 < timeline["t1"] < 40, timeline
+        assert [e["t_s"] for e in timeline["events"]] == [t_marker]
+        joints = c.get(f"/api/sessions/{sid}/series", params={"kind": "joints"}).json()
+        knee = np.array(joints["series"]["left_knee"]["values"]["flexion"], dtype=float)
+        assert np.all(np.isfinite(knee)) and np.nanmax(knee) > 40  # joint angles, walking
+        assert c.post(f"/api/sessions/{sid}/viewer").status_code == 201  # and the 3D view
