@@ -211,6 +211,9 @@ def test_upload_progress_reaches_100_and_a_bad_drop_says_why(page: Page, server:
     srv, _ = server
     page.goto(srv.url + "/#/")
     expect(page.locator("#session-table")).to_be_visible()
+    # the list is loaded (the table is drawn before its rows arrive: counted too early on a
+    # loaded machine, it said 0)
+    expect(page.locator("#sessions-status")).to_contain_text("session(s)")
     rows_before = page.locator("#session-table tbody tr").count()
     page.set_input_files("#upload-input", files=[{
         "name": "walk-seed7.cap", "mimeType": "application/octet-stream",
