@@ -236,6 +236,9 @@ def test_upload_progress_reaches_100_and_a_bad_drop_says_why(page: Page, server:
     srv, _ = server
     page.goto(srv.url + "/#/")
     expect(page.locator("#session-table")).to_be_visible()
+    # the list is loaded (the table is drawn before its rows arrive: counted too early on a
+    # loaded machine, it said 0)
+    expect(page.locator("#sessions-status")).to_contain_text("session(s)")
     rows_before = page.locator("#session-table tbody tr").count()
     page.set_input_files("#upload-input", files=[{
         "name": "walk-seed7.cap", "mimeType": "application/octet-stream",
@@ -405,7 +408,10 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
                                                   shots: Path) -> None:
     srv, _ = server
     page.goto(f"{srv.url}/#/live")
-    page.click("#live-connect")
+    page.click("#live-connect")  # the check first (tests/test_live_workflow_browser.py) …
+    expect(page.locator("#live-check")).to_contain_text("M7", timeout=30_000)
+    expect(page.locator("#live-record")).to_be_enabled(timeout=60_000)
+    page.click("#live-record")  # … then the recording, which the 3D view follows
 
     def frames_per_s() -> float:  # "frames/s 41.0"
         return float(page.locator("#live-frames").inner_text().split()[-1])
@@ -443,6 +449,8 @@ def test_live_view_shows_frames_from_the_emulator(page: Page, server: Any,
         "data-hinge-points", re.compile(".*"))
     page.click("#live-stop")
     expect(page.locator("#live-session-link")).to_be_visible(timeout=30_000)
+    page.click("#live-disconnect")
+    expect(page.locator("#live-link")).to_contain_text("not connected")
 
 
 def test_the_sign_in_form_says_why_and_then_opens_the_page_asked_for(
@@ -650,7 +658,7 @@ def _live_page_on_an_emulated_suit(browser: Browser, tmp_path: Path,
             page.goto(f"{srv.url}/#/live")
             page.click("#live-connect")
             yield page, emu
-            page.click("#live-stop")
+            page.click("#live-disconnect")
     finally:
         context.close()
         emu.stop()
