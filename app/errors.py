@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -36,19 +37,30 @@ def _body(code: str, message: str, detail: dict[str, Any] | None = None) -> dict
     return {"error": {"code": code, "message": message, "detail": detail}}
 
 
-def _plain_error(err: Any) -> dict[str, Any]:
-    """A validation error as JSON: the offending input may be raw bytes (a body that is not
-    JSON) and the context may hold exception objects — neither serialises, and a 500 in place
-    of the 422 would hide what was wrong."""
-    out = dict(err)
-    value = out.get("input")
+def _plain(value: Any) -> Any:
+    """``value`` as strict JSON: raw bytes by their length, a non-finite float by its name
+    (``nan``, ``inf``), anything not a JSON scalar or container by its ``str``."""
     if isinstance(value, bytes | bytearray):
-        out["input"] = f"<{len(value)} bytes>"
-    if "ctx" in out:
-        out["ctx"] = {k: v if isinstance(v, str | int | float | bool | None) else str(v)
-                      for k, v in dict(out["ctx"]).items()}
+        return f"<{len(value)} bytes>"
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if value is None or isinstance(value, str | int | float | bool):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return str(value)
+
+
+def _plain_error(err: Any) -> dict[str, Any]:
+    """A validation error as strict JSON: the offending input may be raw bytes (a body that
+    is not JSON) or hold NaN or infinity (Python's JSON parser reads them), and the context
+    may hold exception objects — none of them serialises, and a 500 in place of the 422
+    would hide what was wrong."""
+    out = dict(err)
     out.pop("url", None)
-    return out
+    return {k: _plain(v) for k, v in out.items()}
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -67,7 +79,7 @@ def install_error_handlers(app: FastAPI) -> None:
         errors = [_plain_error(err) for err in e.errors()]
         message = "the request does not match the schema"
         ctype = request.headers.get("content-type", "")
-        if any(err.get("loc", ())[:1] == ("body",) for err in errors) and \
+        if any(tuple(err.get("loc", ()))[:1] == ("body",) for err in errors) and \
                 not ctype.startswith(("application/json", "multipart/form-data")):
             message = f"the request body must be JSON (Content-Type: application/json), " \
                       f"not {ctype or 'no Content-Type'}"

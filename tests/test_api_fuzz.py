@@ -7,12 +7,18 @@ that comes before sign-in, never a 2xx, never a 5xx).
 
 It found, and this keeps found: a JSON body sent as ``text/plain`` answered 500 instead of
 422 (the validation error held the raw bytes, which do not serialise).
+
+Mixed into the generated cases (``tests/fuzz_hooks.py``, about one case in ten each): a number
+of the body or query made ``NaN``, ``Infinity`` or ``1e999`` (once 500s and stored nulls), and
+a 2 MiB multipart body to every operation but the uploads (once buffered whole, uncapped):
+signed in, every such probe answers 422 ``finite_number`` / 413 ``body_too_large``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import subprocess
 import sys
@@ -22,6 +28,7 @@ from typing import Any, NamedTuple
 from urllib.parse import urlsplit
 
 from _server import ServerProcess, wait_ready
+from fuzz_hooks import PROBE
 
 SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 EXAMPLES = 30  # per operation and run
@@ -35,13 +42,15 @@ REVOKES_OWN_TOKEN = "/api/auth/logout"
 
 class Sent(NamedTuple):
     """One request the fuzzer sent and what it got: the error code and, for a validation
-    error, its kinds (``json_invalid``: the body was not JSON at all)."""
+    error, its kinds (``json_invalid``: the body was not JSON at all); ``probe``: the
+    ``fuzz_hooks`` probe it carried (``""``: none)."""
 
     method: str
     path: str
     status: int
     code: str
     kinds: frozenset[str]
+    probe: str = ""
 
     @property
     def public(self) -> bool:
@@ -55,8 +64,10 @@ def _sent(entry: dict[str, Any]) -> Sent:
         code = str(error["code"])
         if isinstance(error.get("detail"), dict):
             kinds = frozenset(str(e["type"]) for e in error["detail"].get("errors", []))
+    probe = next((str(h["value"]) for h in entry["request"].get("headers", [])
+                  if str(h.get("name", "")).lower() == PROBE.lower()), "")
     return Sent(entry["request"]["method"], urlsplit(entry["request"]["url"]).path,
-                int(entry["response"]["status"]), code, kinds)
+                int(entry["response"]["status"]), code, kinds, probe)
 
 
 def _fuzz(srv: ServerProcess, schema: str, tmp_path: Path, name: str, *extra: str
@@ -65,10 +76,14 @@ def _fuzz(srv: ServerProcess, schema: str, tmp_path: Path, name: str, *extra: st
     request it sent (from its HAR report)."""
     har = tmp_path / f"{name}.har"
     run = subprocess.run(
-        [str(SCHEMATHESIS), "run", schema, "--url", srv.url, "--checks", "not_a_server_error",
+        [str(SCHEMATHESIS), "run", schema, "--url", srv.url, "--checks",
+         "not_a_server_error,probes_are_refused",
          "--max-examples", str(EXAMPLES), "--seed", "1", "--no-color", "--report", "har",
          "--report-har-path", str(har), *extra],
-        capture_output=True, text=True, timeout=600, cwd=tmp_path)  # its cache there
+        capture_output=True, text=True, timeout=600, cwd=tmp_path,  # its cache there
+        env={**os.environ, "SCHEMATHESIS_HOOKS": "fuzz_hooks",
+             "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent),
+                                            os.environ.get("PYTHONPATH", "")])})
     out = run.stdout + run.stderr
     cases = re.search(r"(\d+) generated", out)
     sent = [_sent(e) for e in json.loads(har.read_text())["log"]["entries"]] \
@@ -123,3 +138,23 @@ def test_no_request_the_schema_allows_or_nearly_allows_makes_a_5xx(tmp_path: Pat
                      if (r.status, r.code) != (401, "unauthenticated")})
     assert not leaked, leaked
     assert len(private) > 500, _statuses(sent_anonymous)
+    # the probes: signed in, every one refused for what it carried; anonymous, a private
+    # route's 401 comes first
+    probes = [r for r in sent_signed_in if r.probe]
+    oversized = [r for r in probes if r.probe == "oversized"]
+    nonfinite = [r for r in probes if r.probe == "nonfinite"]
+    print(f"probes signed in: {len(oversized)} oversized multipart, {len(nonfinite)} "
+          "non-finite numbers")
+    assert len(oversized) > 100 and len(nonfinite) > 20, (len(oversized), len(nonfinite))
+    wrong = sorted({(r.method, r.path, r.status, r.code) for r in oversized
+                    if (r.status, r.code) != (413, "body_too_large")})
+    assert not wrong, wrong
+    wrong = sorted({(r.method, r.path, r.status, r.code) for r in nonfinite
+                    if r.status != 422 or ("finite_number" not in r.kinds
+                                           and not r.path.startswith("/api/modules/"))})
+    assert not wrong, wrong
+    reached = {r.path.rsplit("/", 1)[-1] if r.path.startswith("/api/sessions/") else r.path
+               for r in nonfinite}
+    assert reached >= {"/api/subjects", "/api/auth/tokens", "series", "markers"}, reached
+    anonymous_probes = [r for r in sent_anonymous if r.probe]
+    assert anonymous_probes and all(400 <= r.status < 500 for r in anonymous_probes)

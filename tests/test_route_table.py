@@ -15,20 +15,23 @@ nobody can add a door without saying what it guards.
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import httpx
 import pytest
 import websockets
 from _server import ServerProcess, add_walk_sessions
 from fastapi.routing import APIRoute, APIWebSocketRoute, iter_route_contexts
+from pydantic import BaseModel
 
 from app.auth import PUBLIC_ROUTES, is_public_path
+from app.inputs import ApiIn
 from app.main import create_app
 from app.settings import Settings
 from app.upload import UPLOAD_ROUTES
@@ -47,7 +50,7 @@ BODIES: dict[tuple[str, str], Any] = {
 #: what a review link for another session may still do: ask who it is, and leave
 REVIEWER_OPEN = {("GET", "/api/auth/me"): 200, ("POST", "/api/auth/logout"): 204}
 #: path parameters naming something of the session under test (a wrong account gets 403)
-SCOPED_PARAMS = {"session_id", "viewer_id", "link_id", "grant_id", "subject_id"}
+SCOPED_PARAMS = {"session_id", "viewer_id", "link_id", "grant_id", "subject_id", "marker_id"}
 
 
 @dataclass(frozen=True)
@@ -127,7 +130,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
         fill = {"session_id": a, "viewer_id": viewer.json()["viewer_id"],
                 "link_id": link_a["id"], "grant_id": grant.json()["id"],
                 "subject_id": subject_a, "username": "carol", "module_code": "M1",
-                "path": "js/main.js"}
+                "path": "js/main.js", "marker_id": "0123456789abcdef"}
         yield World(srv, fill, b, bob, token(link_b), token(expired), token(revoked))
     finally:
         srv.stop()
@@ -243,6 +246,61 @@ def test_the_owner_gets_through_the_same_doors(world: World) -> None:
             assert c.get(path).status_code == 200, path
 
 
+#: request bodies that are no request model, and who validates them instead
+FREE_FORM_BODIES = {("PUT", "/api/modules/{module_code}/calibration"):
+                    "fusion.CalibrationRecord.from_dict (finite and physically plausible)"}
+
+
+def _numbers(annotation: Any) -> bool:
+    return annotation is float or float in get_args(annotation)
+
+
+def test_every_number_a_door_takes_is_held_finite(tmp_path: Path, world: World) -> None:
+    """Every route's JSON body is an ``app.inputs.ApiIn`` model (or named in
+    FREE_FORM_BODIES), and each number it takes — body field or query parameter — is
+    knocked with NaN: 422 ``finite_number`` naming it, in an answer that is strict JSON
+    (once NaN made the validation error unserialisable: 500)."""
+    app = create_app(Settings(data_dir=tmp_path / "numbers"))
+    knocked = 0
+    for ctx in iter_route_contexts(app.routes):
+        route, path = ctx.original_route, str(ctx.path)
+        if not isinstance(route, APIRoute):
+            continue
+        for method in sorted(route.methods):
+            door = Door("http", method, path)
+            headers = {} if door.public else {"Authorization": f"Bearer {world.srv.token}"}
+            url = world.srv.url + _url(door, world.fill)
+            for param in route.dependant.body_params:
+                model = param.field_info.annotation
+                if not (isinstance(model, type) and issubclass(model, BaseModel)):
+                    assert (method, path) in FREE_FORM_BODIES, f"{door}: body {model}"
+                    continue
+                assert issubclass(model, ApiIn), f"{door}: {model.__name__} is no ApiIn"
+                for name, field in model.model_fields.items():
+                    if not _numbers(field.annotation):
+                        continue
+                    body = {**BODIES.get((method, path), {}), name: "__NAN__"}
+                    text = json.dumps(body).replace('"__NAN__"', "NaN")
+                    r = httpx.request(method, url, content=text, timeout=30, headers={
+                        **headers, "Content-Type": "application/json"})
+                    _finite_refused(r, door, name)
+                    knocked += 1
+            for param in route.dependant.query_params:
+                if _numbers(param.field_info.annotation):
+                    r = httpx.request(method, url, params={param.name: "nan"},
+                                      headers=headers, timeout=30)
+                    _finite_refused(r, door, param.name)
+                    knocked += 1
+    assert knocked >= 9
+
+
+def _finite_refused(r: httpx.Response, door: Door, name: str) -> None:
+    assert r.status_code == 422, f"{door} {name}=NaN: {r.status_code} {r.text[:200]}"
+    errors = json.loads(r.text)["error"]["detail"]["errors"]
+    assert any(e["loc"][-1] == name and e["type"] == "finite_number" for e in errors), \
+        f"{door} {name}=NaN: {errors}"
+
+
 def test_no_door_but_an_upload_takes_a_body_over_the_cap(routes: list[Door], world: World
                                                          ) -> None:
     """A 2 MiB multipart body — the Content-Type that once skipped the cap — to every HTTP
@@ -250,7 +308,7 @@ def test_no_door_but_an_upload_takes_a_body_over_the_cap(routes: list[Door], wor
     the gate: 413 before the route runs (last in this file: on a server without the cap the
     DELETEs would act)."""
     http = {(d.method, d.path) for d in routes if d.kind == "http"}
-    assert UPLOAD_ROUTES <= http, "UPLOAD_ROUTES names a route that does not exist"
+    assert http >= UPLOAD_ROUTES, "UPLOAD_ROUTES names a route that does not exist"
     token = world.srv.token_for(world.srv.username or "", world.srv.password or "")
     boundary = "routetableboundary"
     body = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; "

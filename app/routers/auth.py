@@ -25,6 +25,7 @@ from app.auth import (
     request_origin_allowed,
 )
 from app.errors import ApiError, ErrorBody
+from app.inputs import ApiIn
 from app.main import AppState, state_of
 from app.models import utcnow
 from app.revocation import cut
@@ -42,7 +43,7 @@ MAX_TOKEN_DAYS = 365
 ADDRESS_FACTOR = 4
 
 
-class LoginIn(BaseModel):
+class LoginIn(ApiIn):
     username: str = Field(min_length=1, max_length=64)
     password: str = Field(min_length=1, max_length=1024)
 
@@ -52,11 +53,11 @@ class TokenIn(LoginIn):
     expires_in_days: float = Field(default=30, gt=0, le=MAX_TOKEN_DAYS)
 
 
-class ReviewIn(BaseModel):
+class ReviewIn(ApiIn):
     token: str = Field(min_length=1, max_length=128)
 
 
-class PasswordIn(BaseModel):
+class PasswordIn(ApiIn):
     current_password: str = Field(min_length=1, max_length=1024)
     new_password: str = Field(min_length=1, max_length=1024)
 

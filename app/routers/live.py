@@ -14,12 +14,13 @@ import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
-from pydantic import BaseModel, Field
+from pydantic import Field
 
 from app import audit
 from app.access import check_session, own_subject_or_new
 from app.auth import Clinician, CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
+from app.inputs import ApiIn
 from app.main import AppState, state_of
 from app.models import SUBJECT_CODE_PATTERN
 from app.times import iso_utc
@@ -28,7 +29,7 @@ router = APIRouter(prefix="/api/live", tags=["live"])
 State = Annotated[AppState, Depends(state_of)]
 
 
-class StartIn(BaseModel):
+class StartIn(ApiIn):
     port: str | None = None
     xbee_mode: str | None = None
     subject_code: str | None = Field(default=None, pattern=SUBJECT_CODE_PATTERN)
@@ -76,7 +77,7 @@ def stop_live(request: Request, st: State, who: Clinician) -> dict[str, Any]:
     return {"session_id": sid}
 
 
-class MarkerIn(BaseModel):
+class MarkerIn(ApiIn):
     label: str = Field(default="marker", min_length=1, max_length=64)
 
 
@@ -97,7 +98,7 @@ def live_marker(body: MarkerIn, request: Request, st: State, who: Clinician
     return event
 
 
-class CalibrationIn(BaseModel):
+class CalibrationIn(ApiIn):
     module: str = Field(pattern="^M[1-7]$", description="the module to turn: M1 … M7")
 
 

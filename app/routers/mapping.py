@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Request
-from pydantic import BaseModel, Field
+from pydantic import Field
 
 from app.access import check_session
 from app.audit import record
@@ -19,6 +19,7 @@ from app.errors import ApiError
 from app.importers import ImportFormatError, MappingError
 from app.importers.xsens_inspect import HEAD_BYTES, inspect_xsens_set
 from app.ingest import import_error_detail, raw_upload_files, run_import, store_recording
+from app.inputs import ApiIn
 from app.main import AppState
 from app.models import Session
 from app.placements import recall
@@ -53,7 +54,7 @@ INSPECT_SCHEMA = {
 BUSY_STATES = ("recording", "finalising", "analysing")
 
 
-class MappingIn(BaseModel):
+class MappingIn(ApiIn):
     mapping: dict[str, str] = Field(description="device id → segment (pelvis, left_thigh, "
                                     "…), module id, OpenSim name or \"ignore\"; the devices "
                                     "not named are left out")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import json
 import math
 from collections.abc import Iterator
@@ -33,6 +34,7 @@ from app.ingest import (
     store_recording,
     store_session,
 )
+from app.inputs import ApiIn, finite_query
 from app.main import AppState, state_of
 from app.models import Analysis, Artifact, Job, Session, Subject, User, check_subject_code
 from app.revocation import cut
@@ -115,7 +117,7 @@ class SessionOut(BaseModel):
         "joint kind (hip, knee, ankle) → angle → [low, high] deg (fusion.physiology)")
 
 
-class MarkerIn(BaseModel):
+class MarkerIn(ApiIn):
     t_s: float = Field(ge=0, description="seconds from the start of the recording")
     label: str = Field(default="marker", min_length=1, max_length=64)
 
@@ -359,9 +361,30 @@ def get_session(session_id: str, request: Request, st: State, who: CurrentPrinci
                         "t1": float(t[-1]) if t.size else 0.0,
                         "still_periods": stored.still_periods_s.round(3).tolist(),
                         "gaps": stored.gap_spans_s.round(3).tolist(),
-                        "events": events}
+                        "events": markers_out(events)}
     record(st, who, "view", session_id, request, coalesce_s=VIEW_COALESCE_S)
     return out
+
+
+def marker_digest(event: dict[str, Any]) -> str:
+    """A marker's id: the digest of what it says (markers never change; two identical ones
+    share an id, and a delete removes one of them). Markers stored before ids, live ones
+    too, have one as well."""
+    key = json.dumps([event.get("t_s"), event.get("label"), event.get("by")], default=str)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _finite_time(event: dict[str, Any]) -> float | None:
+    t = event.get("t_s")
+    ok = isinstance(t, int | float) and not isinstance(t, bool) and math.isfinite(t)
+    return float(t) if ok else None
+
+
+def markers_out(events: list[Any] | None) -> list[dict[str, Any]]:
+    """The markers as answered: each with its id; a time that is no finite number (an older
+    server stored ``t_s: 1e999``) as null, so the page can list the marker and delete it."""
+    return [{**e, "t_s": _finite_time(e), "id": marker_digest(e)}
+            for e in events or [] if isinstance(e, dict)]
 
 
 @router.post("/{session_id}/markers", status_code=201, responses=ERRORS)
@@ -372,10 +395,30 @@ def add_marker(session_id: str, body: MarkerIn, request: Request, st: State,
         sess = check_session(s, who, session_id, "use")
         events = sorted([*(sess.events or []), {"t_s": round(body.t_s, 4),
                                                 "label": body.label, "by": who.id}],
-                        key=lambda e: e["t_s"])
+                        key=lambda e: _finite_time(e) if _finite_time(e) is not None
+                        else math.inf)
         sess.events = events  # a new list: JSON columns track assignment, not mutation
     record(st, who, "marker", session_id, request, t_s=round(body.t_s, 4))  # label: free text
-    return {"events": events}
+    return {"events": markers_out(events)}
+
+
+@router.delete("/{session_id}/markers/{marker_id}", responses=ERRORS)
+def delete_marker(session_id: str, marker_id: str, request: Request, st: State,
+                  who: CurrentPrincipal) -> dict[str, Any]:
+    """Delete an event marker by its id (whoever may add markers to the session may delete
+    them); the remaining markers."""
+    with st.db.session() as s:
+        sess = check_session(s, who, session_id, "use")
+        events = list(sess.events or [])
+        at = next((k for k, e in enumerate(events)
+                   if isinstance(e, dict) and marker_digest(e) == marker_id), None)
+        if at is None:
+            raise ApiError(404, "not_found", f"no marker {marker_id} in session {session_id}")
+        removed = events.pop(at)
+        sess.events = events
+    record(st, who, "marker", session_id, request, deleted=True,
+           t_s=_finite_time(removed))
+    return {"events": markers_out(events)}
 
 
 @router.delete("/{session_id}", status_code=204, responses=ERRORS)
@@ -440,8 +483,10 @@ SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory",
 def get_series(session_id: str, st: State, who: CurrentPrincipal,
                kind: SeriesKind = "joints",
                max_points: Annotated[int, Query(ge=10, le=200_000)] = 2000,
-               t0: Annotated[float | None, Query(description="zoom window start, s")] = None,
-               t1: Annotated[float | None, Query(description="zoom window end, s")] = None
+               t0: Annotated[float | None, finite_query(description="zoom window start, s")]
+               = None,
+               t1: Annotated[float | None, finite_query(description="zoom window end, s")]
+               = None
                ) -> dict[str, Any]:
     """Time series, decimated to ``max_points`` per series with each bucket's min and max;
     with ``t0``/``t1`` only that window, decimated afresh (zooming in shows detail)."""

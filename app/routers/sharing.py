@@ -20,6 +20,7 @@ from app.access import check_session, own_subject
 from app.audit import record
 from app.auth import Clinician
 from app.errors import ApiError, ErrorBody
+from app.inputs import ApiIn
 from app.main import AppState, state_of
 from app.models import Credential, Grant, Session, Subject, User, utcnow
 from app.revocation import cut, cut_viewers
@@ -33,7 +34,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {
 MAX_LINK_HOURS = 30 * 24
 
 
-class LinkIn(BaseModel):
+class LinkIn(ApiIn):
     expires_in_hours: float = Field(default=72, gt=0, le=MAX_LINK_HOURS,
                                     description="at most 30 days")
     label: str = Field(default="", max_length=80, description="for whom (no patient names)")
@@ -101,7 +102,7 @@ async def revoke_link(link_id: str, request: Request, st: State, who: Clinician)
     return Response(status_code=204)
 
 
-class GrantIn(BaseModel):
+class GrantIn(ApiIn):
     subject_code: str = Field(min_length=1, max_length=64)
     grantee: str = Field(min_length=1, max_length=64, description="the colleague's user name")
 

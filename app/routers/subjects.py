@@ -14,6 +14,7 @@ from sqlalchemy import select
 from app.access import own_subject, visible_subjects
 from app.auth import Clinician
 from app.errors import ApiError
+from app.inputs import ApiIn
 from app.main import AppState, state_of
 from app.models import SUBJECT_CODE_PATTERN, Subject
 from app.times import UtcTime
@@ -22,7 +23,7 @@ router = APIRouter(prefix="/api/subjects", tags=["subjects"])
 State = Annotated[AppState, Depends(state_of)]
 
 
-class SubjectIn(BaseModel):
+class SubjectIn(ApiIn):
     code: str = Field(min_length=1, max_length=64, pattern=SUBJECT_CODE_PATTERN,
                       description="pseudonymous code: never a name")
     height_m: float | None = Field(default=None, gt=0.5, lt=2.6)

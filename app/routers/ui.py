@@ -52,9 +52,13 @@ def index() -> FileResponse:
 def static_file(path: str) -> FileResponse:
     """A file under ``static/``; anything resolving outside it (``..``, symlinks) is 404."""
     base = STATIC_DIR.resolve()
-    target = (base / path).resolve()
-    if not target.is_relative_to(base) or not target.is_file():
-        raise ApiError(404, "not_found", f"no static file {path}")
+    try:  # a NUL byte (or a name the OS refuses) names no file either
+        target = (base / path).resolve()
+        found = target.is_relative_to(base) and target.is_file()
+    except (ValueError, OSError):
+        found = False
+    if not found:
+        raise ApiError(404, "not_found", f"no static file {path!r}")
     media = _TYPES.get(target.suffix.lower()) or mimetypes.guess_type(target.name)[0] \
         or "application/octet-stream"
     # no-cache: revalidate (ETag/Last-Modified) so a changed module is never served stale

@@ -15,6 +15,7 @@ from app import accounts
 from app.audit import record
 from app.auth import Admin
 from app.errors import ApiError, ErrorBody
+from app.inputs import ApiIn
 from app.main import AppState, state_of
 from app.revocation import cut
 from app.times import UtcTime
@@ -36,14 +37,14 @@ class UserOut(BaseModel):
                                  "only in the answer that creates the account")
 
 
-class UserIn(BaseModel):
+class UserIn(ApiIn):
     username: str = Field(min_length=1, max_length=64)
     role: str = Field(default="clinician", pattern="^(clinician|admin)$")
     password: str | None = Field(default=None, max_length=1024,
                                  description="omitted: one is generated and returned once")
 
 
-class UserPatch(BaseModel):
+class UserPatch(ApiIn):
     disabled: bool | None = None
     role: str | None = Field(default=None, pattern="^(clinician|admin)$")
 

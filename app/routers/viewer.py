@@ -15,11 +15,12 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import time
 from typing import Annotated, Any
 
 import msgspec
-from fastapi import APIRouter, Depends, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from websockets.asyncio.client import connect as ws_connect
 
@@ -27,6 +28,7 @@ from app.access import Need, check_session
 from app.audit import record
 from app.auth import CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
+from app.inputs import finite_query
 from app.main import AppState, state_of
 from app.viewer import RecordedPoses, Viewer, build_playback_html
 from app.viser_page import viser_page
@@ -258,8 +260,10 @@ async def viewer_control(ws: WebSocket, viewer_id: str) -> None:
             if "t" in msg:
                 try:
                     t = float(msg["t"])
+                    if not math.isfinite(t):
+                        raise ValueError("not finite")
                 except (TypeError, ValueError):
-                    await ws.send_json({"error": "t must be a number (seconds)"})
+                    await ws.send_json({"error": "t must be a finite number (seconds)"})
                     continue
                 shown = viewer.show_time(t)
                 viewer.last_seen = time.monotonic()
@@ -273,8 +277,8 @@ async def viewer_control(ws: WebSocket, viewer_id: str) -> None:
 
 @router.get("/api/sessions/{session_id}/export/playback.html")
 async def export_playback(session_id: str, request: Request, st: State, who: CurrentPrincipal,
-                          t0: Annotated[float | None, Query()] = None,
-                          t1: Annotated[float | None, Query()] = None) -> Response:
+                          t0: Annotated[float | None, finite_query()] = None,
+                          t1: Annotated[float | None, finite_query()] = None) -> Response:
     """The session's 3D playback as one HTML file that plays offline (viser's scene
     serializer with its client embedded). ``t0``/``t1`` export a window."""
     poses, height = await asyncio.to_thread(_recorded, st, who, session_id, "use")

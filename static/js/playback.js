@@ -52,8 +52,8 @@ export class Playback {
 }
 
 /** The bar; `onMarker(label)` adds an event at the cursor (returns a promise); none: no
- * marker controls (a read-only reviewer). */
-export function playbackBar(pb, { onMarker }) {
+ * marker controls (a read-only reviewer). `onDeleteMarker(ev)` deletes one (a promise). */
+export function playbackBar(pb, { onMarker, onDeleteMarker = null }) {
   const play = h("button", { id: "play", class: "button primary", type: "button",
     "aria-label": "Play (space)", title: "Play / pause (space)" }, "▶ Play");
   const scrubber = h("input", { type: "range", id: "scrubber", min: pb.t0, max: pb.t1,
@@ -68,6 +68,12 @@ export function playbackBar(pb, { onMarker }) {
   const markBtn = h("button", { id: "add-marker", class: "button", type: "button",
     title: "Add an event marker at the cursor" }, "+ Marker");
   const markMsg = h("span", { class: "muted small", id: "marker-status", "aria-live": "polite" });
+  // every marker, also one whose time is no number (an older server stored 1e999): deletable
+  const markItems = h("ul", { class: "marker-items", id: "marker-items" });
+  const markSummary = h("summary", { id: "marker-summary", title: "The session's markers" },
+    "Markers (0)");
+  const markList = h("details", { class: "marker-list", id: "marker-list" }, markSummary,
+    markItems);
 
   const bar = h("div", { class: "playback-bar", id: "playback-bar", role: "region",
     "aria-label": "Playback" },
@@ -76,7 +82,7 @@ export function playbackBar(pb, { onMarker }) {
   readout,
   h("label", { class: "inline" }, "Speed ", speed),
   h("label", { class: "inline" }, loop, " Loop"),
-  onMarker ? h("span", { class: "marker-group" }, label, markBtn, markMsg) : null);
+  onMarker ? h("span", { class: "marker-group" }, label, markBtn, markList, markMsg) : null);
 
   const update = (t, playing) => {
     if (document.activeElement !== scrubber || playing) scrubber.value = String(t);
@@ -132,10 +138,34 @@ export function playbackBar(pb, { onMarker }) {
           + "(a gap in time: the orientation started afresh after it)",
           style: { left: pct(a), width: `max(2px, ${(100 * (b - a) / span).toFixed(3)}%)` } }));
       }
-      for (const ev of tl.events || []) {
+      const events = tl.events || [];
+      for (const ev of events) {
+        if (!Number.isFinite(ev.t_s)) continue;  // listed below, not placed
         marks.append(h("span", { class: "mark-event", title: `${ev.label} at ${ev.t_s.toFixed(2)} s`,
           style: { left: pct(ev.t_s) } }));
       }
+      markSummary.textContent = `Markers (${events.length})`;
+      clear(markItems);
+      for (const ev of events) {
+        const when = Number.isFinite(ev.t_s) ? `${ev.t_s.toFixed(2)} s` : "time unknown";
+        const del = onDeleteMarker && ev.id ? h("button", { class: "button small", type: "button",
+          "data-marker-id": ev.id, title: "Delete this marker",
+          "aria-label": `Delete marker ${ev.label} at ${when}` }, "✕") : null;
+        if (del) {
+          del.addEventListener("click", async () => {
+            del.disabled = true;
+            try {
+              await onDeleteMarker(ev);
+              markMsg.textContent = `marker ${ev.label} deleted`;
+            } catch (e) {
+              del.disabled = false;
+              markMsg.textContent = `marker not deleted: ${e.message}`;
+            }
+          });
+        }
+        markItems.append(h("li", {}, h("span", {}, `${ev.label} · ${when}`), del));
+      }
+      if (!events.length) markItems.append(h("li", { class: "muted" }, "none yet"));
     },
     destroy() { document.removeEventListener("keydown", onKey); },
   };

@@ -30,6 +30,7 @@ export function timeShapes(t, timeline) {
         dash: "dot" }, layer: "below", name: "gap" });
   }
   for (const ev of (timeline && timeline.events) || []) {
+    if (!Number.isFinite(ev.t_s)) continue;  // a marker without a time is only listed
     shapes.push({ type: "line", xref: "x", yref: "paper", x0: ev.t_s, x1: ev.t_s, y0: 0, y1: 1,
       line: { color: "#805ad5", width: 1, dash: "dot" }, layer: "below" });
   }

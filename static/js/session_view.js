@@ -88,12 +88,21 @@ export function mountSessionView(root, id, tabName = "overview") {
     const shown = TABS.filter(([, , , may]) => may(rights));
     const tabs = Object.fromEntries(shown.map(([key]) => [key, MAKERS[key](ctx)]));
     // a reviewer only looks: no markers (the server refuses them too)
-    const bar = playbackBar(pb, { onMarker: rights.reviewer ? null : async (lbl, t) => {
-      const res = await postJSON(`/api/sessions/${id}/markers`, { t_s: t, label: lbl });
-      timeline.events = (res && res.events) || [...timeline.events, { t_s: t, label: lbl }];
+    const markersChanged = (events) => {
+      timeline.events = events;
       bar.setTimeline(timeline);
       for (const tab of Object.values(tabs)) tab.onTimeline(timeline);
-    } });
+    };
+    const bar = playbackBar(pb, rights.reviewer ? { onMarker: null } : {
+      onMarker: async (lbl, t) => {
+        const res = await postJSON(`/api/sessions/${id}/markers`, { t_s: t, label: lbl });
+        markersChanged((res && res.events) || [...timeline.events, { t_s: t, label: lbl }]);
+      },
+      onDeleteMarker: async (ev) => {
+        const res = await getJSON(`/api/sessions/${id}/markers/${encodeURIComponent(ev.id)}`,
+          { method: "DELETE" });
+        markersChanged((res && res.events) || timeline.events.filter((e) => e.id !== ev.id));
+      } });
     bar.setTimeline(timeline);
 
     let active = null;
