@@ -8,6 +8,7 @@ live sessions that were still recording as ``interrupted``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -35,6 +36,21 @@ def reference_of(recording: Any) -> dict[str, Any] | None:
     cfg = recording.config
     return {"name": cfg.reference_name or "reference",
             "has_magnetometer": bool(cfg.reference_has_magnetometer)}
+
+
+def usable_calibrations(records: dict[str, Any]) -> tuple[dict[str, CalibrationRecord],
+                                                          list[str]]:
+    """A session's copied calibration records that are plausible, and a note for each that is
+    not (copied before records were checked): that module is analysed uncalibrated instead of
+    failing the whole analysis."""
+    usable, refused = {}, []
+    for module, d in records.items():
+        try:
+            usable[module] = CalibrationRecord.from_dict(d)
+        except (KeyError, TypeError, ValueError) as e:
+            refused.append(f"{module}: its stored calibration was left out ({e}); the module "
+                           "was analysed uncalibrated")
+    return usable, refused
 
 
 class JobRunner:
@@ -117,9 +133,11 @@ class JobRunner:
                 raise RuntimeError(f"recording artifact {relpath} fails its checksum")
             recording = self._load_recording(self.store.path(relpath).read_bytes())
             self._progress(job_id, "fusion", 30.0)
-            cals = {m: CalibrationRecord.from_dict(d) for m, d in calib.items()}
+            cals, refused = usable_calibrations(calib)
             result = analyse_recording(recording, self.filter_settings, calibrations=cals,
                                        strides=strides or None)
+            if refused:  # said where the clinician reads the analysis' notes
+                result = dataclasses.replace(result, notes=(*result.notes, *refused))
             self._progress(job_id, "storing", 90.0)
             stored = self.store.put_bytes(session_id, "analysis.npz", analysis_to_npz(result))
             summary = analysis_summary(result)

@@ -55,6 +55,7 @@ __all__ = [
     "check_field",
     "estimate_dip",
     "fit_ellipsoid",
+    "plausibility_problems",
 ]
 
 BoolArray = NDArray[np.bool_]
@@ -71,6 +72,90 @@ _PLANAR_RATIO = 1e-3  # smallest/largest eigenvalue of the raw-sample covariance
 _NULLSPACE_GAP = 3.0  # 2nd-smallest / smallest singular value of the quadric design
 _MIN_CONDITIONING = 0.01  # see fit_ellipsoid
 _WARN_CONDITIONING = 0.05
+
+
+# --- physical plausibility of a record (the suit: HMC5883L, MPU-6050; field in µT) ----------
+#: The HMC5883L's widest range (±8.1 G): a hard-iron offset beyond it would saturate the axis.
+MAX_HARD_IRON_UT = 810.0
+#: The geomagnetic field is 22–67 µT everywhere on Earth (WMM); a calibrated field outside this
+#: band means wrong units, a magnet beside the module or a failed fit, not a clinic.
+FIELD_NORM_RANGE_UT = (10.0, 200.0)
+#: Largest condition number of the soft-iron matrix: real distortions stretch the field by a
+#: few per cent (the synthetic suit: ≤ 1.13); 10 is a sphere squashed to a disc.
+MAX_SOFT_IRON_CONDITION = 10.0
+#: Each soft-iron gain within a decade of 1 (the fit normalises its determinant to 1).
+SOFT_IRON_GAIN_RANGE = (0.1, 10.0)
+#: The MPU-6050's smallest full scale (±250 °/s): an offset beyond it would clip at rest; the
+#: chip's zero-rate tolerance is ±20 °/s.
+MAX_GYRO_OFFSET_RAD_S = float(np.radians(250.0))
+
+
+def _finite_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and \
+        bool(np.isfinite(value))
+
+
+def plausibility_problems(d: Mapping[str, Any]) -> list[str]:
+    """What makes a calibration record (the :meth:`CalibrationRecord.to_dict` form) physically
+    impossible for the suit's modules; empty when it is plausible. Every number must be
+    finite; the soft-iron matrix positive-definite and well-conditioned; hard iron, field
+    norm (µT), dip and gyro offset within what the chips and the Earth allow."""
+    out: list[str] = []
+
+    def array(name: str, shape: tuple[int, ...]) -> FloatArray | None:
+        try:
+            a = np.array(d.get(name), dtype=np.float64)
+        except (TypeError, ValueError):
+            out.append(f"{name} is not an array of numbers")
+            return None
+        if a.shape != shape:
+            out.append(f"{name} has shape {a.shape}, not {shape}")
+            return None
+        if not np.all(np.isfinite(a)):
+            out.append(f"{name} holds a number that is not finite")
+            return None
+        return a
+
+    w = array("soft_iron", (3, 3))
+    if w is not None:
+        sym = np.linalg.eigvalsh((w + w.T) / 2)
+        sv = np.linalg.svd(w, compute_uv=False)
+        if sym.min() <= 0 or sv.min() <= 0:
+            out.append("soft_iron is not positive-definite (a calibration stretches the "
+                       "field, it never flattens or mirrors it)")
+        elif sv.max() / sv.min() > MAX_SOFT_IRON_CONDITION:
+            out.append(f"soft_iron is badly conditioned ({sv.max() / sv.min():.3g} > "
+                       f"{MAX_SOFT_IRON_CONDITION:g}): a failed figure-eight")
+        elif sv.min() < SOFT_IRON_GAIN_RANGE[0] or sv.max() > SOFT_IRON_GAIN_RANGE[1]:
+            out.append(f"soft_iron gains {sv.min():.3g}…{sv.max():.3g} are outside "
+                       f"{SOFT_IRON_GAIN_RANGE[0]:g}…{SOFT_IRON_GAIN_RANGE[1]:g}")
+    b = array("hard_iron", (3,))
+    if b is not None and np.abs(b).max() > MAX_HARD_IRON_UT:
+        out.append(f"hard_iron {np.abs(b).max():.4g} µT is beyond the magnetometer's range "
+                   f"(±{MAX_HARD_IRON_UT:g} µT)")
+    if d.get("gyro_offset_rad_s") is not None:
+        g = array("gyro_offset_rad_s", (3,))
+        if g is not None and np.abs(g).max() > MAX_GYRO_OFFSET_RAD_S:
+            out.append(f"gyro_offset_rad_s {np.abs(g).max():.3g} rad/s is beyond the gyro's "
+                       f"smallest range (±{MAX_GYRO_OFFSET_RAD_S:.3g} rad/s, 250 °/s)")
+    lo, hi = FIELD_NORM_RANGE_UT
+    checks = (("field_norm", lambda v: lo <= v <= hi, f"outside {lo:g}…{hi:g} µT (the Earth's "
+               "field is 22–67 µT)"),
+              ("dip_deg", lambda v: -90 <= v <= 90, "outside ±90°"),
+              ("residual", lambda v: v >= 0, "negative"),
+              ("coverage", lambda v: 0 <= v <= 1, "outside 0…1"))
+    for name, ok, why in checks:
+        v = d.get(name)
+        if v is None:
+            continue
+        if not _finite_number(v):
+            out.append(f"{name} {v!r} is not a finite number")
+        elif not ok(float(v)):
+            out.append(f"{name} {float(v):.4g} is {why}")
+    n = d.get("n_samples", 0)
+    if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
+        out.append(f"n_samples {n!r} is not a count")
+    return out
 
 
 class CalibrationWarning(UserWarning):
@@ -420,8 +505,15 @@ class CalibrationRecord:
         }
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> CalibrationRecord:
-        """Inverse of :meth:`to_dict`; unknown keys are ignored, optional ones may be absent."""
+    def from_dict(cls, d: Mapping[str, Any], *, plausible: bool = True) -> CalibrationRecord:
+        """Inverse of :meth:`to_dict`; unknown keys are ignored, optional ones may be absent.
+
+        With ``plausible`` (the default: records come from outside, from an API or a
+        database) a record :func:`plausibility_problems` objects to is a ``ValueError`` naming
+        every problem — a nonsense record stored once would fail every later analysis."""
+        if plausible and (problems := plausibility_problems(d)):
+            raise ValueError(f"implausible calibration of {d.get('module', '?')}: "
+                             + "; ".join(problems))
         return cls(
             module=str(d["module"]),
             created=str(d["created"]),

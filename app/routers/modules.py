@@ -7,6 +7,7 @@ never changes an old analysis.
 
 from __future__ import annotations
 
+import logging
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
@@ -20,8 +21,10 @@ from app.main import AppState, state_of
 from app.models import Module, utcnow
 from app.times import UtcTime
 from fusion import CalibrationRecord
+from fusion.calibration import plausibility_problems
 
 router = APIRouter(prefix="/api/modules", tags=["modules"])
+log = logging.getLogger("gaitdash")
 State = Annotated[AppState, Depends(state_of)]
 MODULE_CODES = tuple(f"M{i}" for i in range(1, 8))
 
@@ -63,7 +66,12 @@ def put_calibration(module_code: str, record: dict[str, Any], request: Request, 
 
 
 def store_calibration(st: AppState, record: CalibrationRecord) -> ModuleOut:
-    """Make ``record`` its module's newest calibration (used by every later session)."""
+    """Make ``record`` its module's newest calibration (used by every later session) — if it
+    is physically plausible (a figure-eight's fit too): else 422, nothing stored."""
+    problems = plausibility_problems(record.to_dict())
+    if problems:
+        raise ApiError(422, "implausible_calibration", f"{record.module}: the calibration is "
+                       f"not plausible: {'; '.join(problems)} — calibrate the module again")
     with st.db.session() as s:
         m = s.scalar(select(Module).where(Module.module_code == record.module))
         if m is None:
@@ -76,7 +84,17 @@ def store_calibration(st: AppState, record: CalibrationRecord) -> ModuleOut:
 
 
 def current_calibrations(st: AppState) -> dict[str, dict[str, Any]]:
-    """The newest calibration record of every calibrated module, by module code."""
+    """The newest calibration record of every calibrated module, by module code — not one
+    that is implausible (stored before records were checked): it would fail every analysis
+    that used it, so that module counts as uncalibrated."""
     with st.db.session() as s:
-        return {m.module_code: m.calibration for m in s.scalars(select(Module))
-                if m.calibration}
+        found = {m.module_code: m.calibration for m in s.scalars(select(Module))
+                 if m.calibration}
+    out = {}
+    for code, record in found.items():
+        problems = plausibility_problems(record)
+        if problems:
+            log.warning("module %s: stored calibration ignored: %s", code, "; ".join(problems))
+        else:
+            out[code] = record
+    return out
