@@ -33,6 +33,7 @@ from fastapi import Request
 
 from app.auth import Principal
 from app.errors import ApiError
+from app.forwarded import client_address
 from app.models import AuditEvent, new_id, utcnow
 
 if TYPE_CHECKING:
@@ -88,14 +89,15 @@ def record(st: AppState, who: Principal, action: Action, session_id: str | None 
     """Write one audit event now, in its own transaction; raise :class:`ApiError` 500 if it
     cannot be written (the caller's request then fails: never catch this).
 
-    ``request`` gives the client address (the peer: no proxy header is trusted while the
-    server listens on loopback only). With ``coalesce_s`` a repeat of the same (principal,
+    ``request`` gives the client address (``app.forwarded``: the peer, or the client a
+    configured proxy forwarded). With ``coalesce_s`` a repeat of the same (principal,
     action, session) within that many seconds of the last written one is not written again.
     """
     key = (who.id, action, session_id)
     if _coalesced(key, coalesce_s):
         return
-    remote = request.client.host if request is not None and request.client else None
+    proxies = getattr(getattr(st, "settings", None), "proxies", ())
+    remote = client_address(request, proxies) if request is not None else None
     try:
         with st.db.session() as s:
             s.add(AuditEvent(**event_row(who, action, session_id, remote, **detail)))

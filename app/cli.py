@@ -126,8 +126,10 @@ def _serve(args: argparse.Namespace) -> int:
         return 2
     print(f"gaitdash dashboard: open http://{settings.host}:{settings.port}/ in a browser  "
           f"(data: {settings.data_dir}; Ctrl-C stops)", flush=True)
+    # proxy_headers off: uvicorn would take X-Forwarded-For from any loopback peer as the
+    # client; app.forwarded believes it only from GAITDASH_TRUSTED_PROXIES
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, workers=1,
-                log_level=args.log_level)
+                log_level=args.log_level, proxy_headers=False)
     return 0
 
 

@@ -61,6 +61,9 @@ class Settings:
             oldest failure is that old.
         dev_docs: serve FastAPI's Swagger UI at ``/docs`` (development only: it loads its
             script from a CDN and runs an inline one). ``/openapi.json`` is always served.
+        trusted_proxies: addresses or networks (``"127.0.0.1, 10.0.0.0/8"``) of reverse
+            proxies whose ``X-Forwarded-For`` names the client (``app.forwarded``); empty
+            (the default): no header is believed, the connection's peer is the client.
     """
 
     data_dir: Path
@@ -79,6 +82,7 @@ class Settings:
     upload_concurrent: int = 2
     login_failures: str = "5/900"
     filter_form: str = "extended"
+    trusted_proxies: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -108,6 +112,14 @@ class Settings:
             raise ValueError("upload_concurrent must be ≥ 1")
         if self.analysis_workers < 1:
             raise ValueError("analysis_workers must be ≥ 1")
+        from app.forwarded import parse_networks
+
+        object.__setattr__(self, "_proxies", parse_networks(self.trusted_proxies))
+
+    @property
+    def proxies(self) -> Any:
+        """:attr:`trusted_proxies` parsed (``app.forwarded.Networks``)."""
+        return self._proxies  # type: ignore[attr-defined]
 
     def filter_settings(self) -> Any:
         """The ``fusion.FilterSettings`` of :attr:`filter_form`."""
@@ -144,6 +156,7 @@ class Settings:
             "upload_concurrent": int(env.get("GAITDASH_UPLOAD_CONCURRENT", "2")),
             "login_failures": env.get("GAITDASH_LOGIN_FAILURES", "5/900"),
             "filter_form": env.get("GAITDASH_FILTER", "extended"),
+            "trusted_proxies": env.get("GAITDASH_TRUSTED_PROXIES", ""),
         }
         kw.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kw)

@@ -25,6 +25,7 @@ from app.auth import (
     request_origin_allowed,
 )
 from app.errors import ApiError, ErrorBody
+from app.forwarded import client_address
 from app.inputs import ApiIn
 from app.main import AppState, state_of
 from app.models import utcnow
@@ -90,8 +91,8 @@ def _clear_cookies(response: Response) -> None:
                                httponly=True, samesite="strict")
 
 
-def _address(request: Request) -> str:
-    return f"addr:{request.client.host if request.client else '?'}"
+def _address(request: Request, st: AppState) -> str:
+    return f"addr:{client_address(request, st.settings.proxies) or '?'}"
 
 
 def _principal(info: accounts.UserInfo) -> Principal:
@@ -102,7 +103,7 @@ def _authenticate(st: AppState, request: Request, body: LoginIn, via: str) -> ac
     """The account, or 401 (audited as a refused sign-in ``via`` cookie, token or password
     change; the throttle's 429 comes first and is not)."""
     throttle = st.login_throttle
-    user_key, addr_key = f"user:{body.username}", _address(request)
+    user_key, addr_key = f"user:{body.username}", _address(request, st)
     throttle.check(user_key)
     throttle.check(addr_key, throttle.max_failures * ADDRESS_FACTOR)
     info = accounts.authenticate(st.db, body.username, body.password)
@@ -155,7 +156,7 @@ def open_review_link(body: ReviewIn, request: Request, response: Response, st: S
     """Exchange a review link's token for the page's cookie (the token travels in the URL's
     fragment, which browsers never send to servers or in Referer headers)."""
     _check_origin(request, st)
-    addr_key = _address(request)
+    addr_key = _address(request, st)
     st.login_throttle.check(addr_key, st.login_throttle.max_failures * ADDRESS_FACTOR)
     info = credentials.resolve(st.db, body.token)
     if info is None or info.kind != "review":
