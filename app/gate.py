@@ -38,8 +38,20 @@ async def _error(send: Send, status: int, code: str, message: str) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
+def _without_body(send: Send) -> Send:
+    """``send`` with every response body emptied (a HEAD's answer: the GET's head only)."""
+    async def sender(message: Message) -> None:
+        if message["type"] == "http.response.body":
+            message = {**message, "body": b""}
+        await send(message)
+    return sender
+
+
 class CredentialGate:
-    """Pure ASGI; WebSockets pass (their handlers check the handshake before accepting)."""
+    """Pure ASGI; WebSockets pass (their handlers check the handshake before accepting).
+
+    A HEAD request is answered as its GET without the body (RFC 9110), by every route: the
+    routes themselves take only GET (``HEAD /`` once answered 401)."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -48,6 +60,8 @@ class CredentialGate:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        if scope["method"] == "HEAD":
+            scope, send = {**scope, "method": "GET"}, _without_body(send)
         headers = Headers(scope=scope)
         if not is_public_path(scope["method"], scope["path"]):
             st = getattr(scope["app"].state, "gaitdash", None) if "app" in scope else None
