@@ -13,6 +13,7 @@ Only the routes in :data:`UPLOAD_ROUTES` take such a body: the credential gate
 from __future__ import annotations
 
 import re
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from app.errors import ApiError
 from app.storage import ArtifactStore
 
-__all__ = ["UPLOAD_ROUTES", "UploadedFile", "UploadedForm", "is_upload_path",
+__all__ = ["UPLOAD_ROUTES", "UploadedFile", "UploadedForm", "display_name", "is_upload_path",
            "read_multipart"]
 
 #: (method, path) of every route whose body is an upload streamed by :func:`read_multipart`
@@ -33,6 +34,23 @@ UPLOAD_ROUTES: frozenset[tuple[str, str]] = frozenset({
 })
 _UPLOAD_PATTERNS = tuple((m, re.compile("^" + re.sub(r"\{\w+\}", "[^/]+", p) + "$"))
                          for m, p in UPLOAD_ROUTES)
+
+
+#: characters a file name never needs and that make one show as something it is not: control
+#: characters, format characters (bidi overrides and isolates, marks, zero-width joiners),
+#: line and paragraph separators, surrogates, private use, unassigned
+_HIDDEN_CATEGORIES = frozenset({"Cc", "Cf", "Zl", "Zp", "Cs", "Co", "Cn"})
+MAX_NAME_CHARS = 255
+
+
+def display_name(name: str, fallback: str = "upload") -> str:
+    """``name`` as it may be listed and offered for download: without the characters of
+    :data:`_HIDDEN_CATEGORIES` (``evil\u202Epac.exe`` — a right-to-left override — is shown
+    as "evilexe.cap" and saved as an ``.exe``), NFC, at most 255 characters; ``fallback`` if
+    nothing is left."""
+    kept = "".join(ch for ch in unicodedata.normalize("NFC", name)
+                   if unicodedata.category(ch) not in _HIDDEN_CATEGORIES).strip()
+    return kept[:MAX_NAME_CHARS] or fallback
 
 
 def is_upload_path(method: str, path: str) -> bool:
@@ -92,7 +110,7 @@ class _Collector:
         filename = opts.get(b"filename")
         self._value = bytearray()
         if filename is not None:
-            name = Path(filename.decode("utf-8", "replace")).name or "upload"
+            name = display_name(Path(filename.decode("utf-8", "replace")).name)
             path = self.store.temp_file(suffix=".upload")
             self._file = UploadedFile(self._name, name, path)
             self.form.files.append(self._file)

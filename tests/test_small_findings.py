@@ -50,3 +50,70 @@ def test_head_of_a_private_route_is_refused_like_its_get(world: World) -> None:
     assert httpx.head(url).status_code == httpx.get(url).status_code == 401
     headers = world.srv.headers
     assert httpx.head(url, headers=headers).status_code == 200
+
+
+def _upload_named(c: httpx.Client, name: str, data: bytes) -> httpx.Response:
+    """A multipart upload whose file name goes on the wire byte for byte (httpx would
+    percent-encode control characters)."""
+    b = "namesboundary"
+    body = (f"--{b}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"{name}\"\r\n"
+            "Content-Type: application/octet-stream\r\n\r\n").encode() + data + \
+        f"\r\n--{b}--\r\n".encode()
+    return c.post("/api/sessions", content=body,
+                  headers={"Content-Type": f"multipart/form-data; boundary={b}"})
+
+
+def _download_name(r: httpx.Response) -> str:
+    from urllib.parse import unquote
+
+    cd = r.headers["content-disposition"]
+    if "filename*=" in cd:
+        return unquote(cd.split("filename*=", 1)[1].split("''", 1)[1].split(";")[0])
+    return cd.split('filename="', 1)[1].split('"', 1)[0]
+
+
+@pytest.mark.parametrize(("name", "shown"), [
+    ("evil\u202epac.exe", "evilpac.exe"),  # right-to-left override: "evilexe.cap" on screen
+    ("a\u200bb\u2066c\u0007d\u2069.cap", "abcd.cap"),  # zero width, isolate, bell
+    ("\u202e\u200f.cap", ".cap"),
+    ("\u202e", "upload"),
+])
+def test_upload_names_lose_their_bidi_and_control_characters(world: World, name: str,
+                                                             shown: str) -> None:
+    """An upload named ``evil\\u202Epac.exe`` was listed as "evilexe.cap" and downloaded as
+    ``.exe``: now bidi overrides and isolates, zero-width and other format and control
+    characters are dropped from a name on the way in, and from a stored one when it is shown
+    or downloaded."""
+    with world.srv.client() as c:
+        r = _upload_named(c, name, synthetic_capture(0))
+        assert r.status_code == 202, r.text
+        sid = r.json()["id"]
+        assert r.json()["source_filename"] == shown
+        assert next(s for s in c.get("/api/sessions").json()
+                    if s["id"] == sid)["source_filename"] == shown
+        assert _download_name(c.get(f"/api/sessions/{sid}/export/raw")) == shown
+        wait_ready(c, sid)
+        assert c.delete(f"/api/sessions/{sid}").status_code == 204
+
+
+def test_a_stored_name_with_an_override_is_shown_and_downloaded_clean(world: World) -> None:
+    from app.db import Database
+    from app.models import Session
+
+    with world.srv.client() as c:
+        r = c.post("/api/sessions", files=[("file", ("plain.cap",
+                                                     io.BytesIO(synthetic_capture(0))))])
+        sid = r.json()["id"]
+        wait_ready(c, sid)
+    db = Database(f"sqlite:///{world.srv.data_dir / 'gaitdash.db'}")
+    try:
+        with db.session() as s:
+            sess = s.get(Session, sid)
+            assert sess is not None
+            sess.source_filename = "evil\u202epac.exe"  # as the old server stored it
+    finally:
+        db.dispose()
+    with world.srv.client() as c:
+        assert c.get(f"/api/sessions/{sid}").json()["source_filename"] == "evilpac.exe"
+        assert _download_name(c.get(f"/api/sessions/{sid}/export/raw")) == "evilpac.exe"
+        assert c.delete(f"/api/sessions/{sid}").status_code == 204

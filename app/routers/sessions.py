@@ -39,7 +39,7 @@ from app.main import AppState, state_of
 from app.models import Analysis, Artifact, Job, Session, Subject, User, check_subject_code
 from app.revocation import cut
 from app.times import UtcTime, naive_utc
-from app.upload import read_multipart
+from app.upload import display_name, read_multipart
 from fusion.physiology import PHYSIOLOGICAL_RANGE_DEG
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -141,7 +141,8 @@ def _out(sess: Session, *, detail: bool = False, names: bool = True,
         owner_name=_owner_name(sess) if names else None,
         subject_code=sess.subject.code if sess.subject else None,
         recorded_at=sess.recorded_at, protocol=sess.protocol,
-        source_format=sess.source_format, source_filename=sess.source_filename,
+        source_format=sess.source_format,
+        source_filename=display_name(sess.source_filename or "", fallback=""),
         notes=sess.notes, error=sess.error,
         job=JobOut(state=job.state, stage=job.stage, progress=job.progress, error=job.error)
         if job else None,
@@ -551,7 +552,7 @@ def export_raw(session_id: str, request: Request, st: State, who: CurrentPrincip
         path = st.store.path(art.relpath)
         # several files were kept as one zip: named as what it is, not as the file list
         name = f"{session_id}-upload.zip" if path.name == RAW_SET_NAME \
-            else sess.source_filename or path.name
+            else display_name(sess.source_filename or "", fallback=path.name)
     record(st, who, "export", session_id, request, kind="raw")  # the name is the upload's
     return FileResponse(path, filename=name)
 
