@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fastapi import Request
-from python_multipart.multipart import MultipartParser, parse_options_header
+from python_multipart.multipart import MultipartParser, MultipartState, parse_options_header
 
 from app.errors import ApiError
 from app.storage import ArtifactStore
@@ -175,6 +175,9 @@ async def read_multipart(request: Request, store: ArtifactStore, max_bytes: int
                                "bytes (stopped reading there)")
             parser.write(chunk)
         parser.finalize()
+        if parser.state != MultipartState.END:  # cut off: what arrived is not the upload
+            raise ApiError(400, "incomplete_upload", "the upload ended before the multipart "
+                           "body's closing boundary: it was cut off — send it again")
     except ApiError:
         collector.close()
         form.discard()

@@ -117,3 +117,28 @@ def test_a_stored_name_with_an_override_is_shown_and_downloaded_clean(world: Wor
         assert c.get(f"/api/sessions/{sid}").json()["source_filename"] == "evilpac.exe"
         assert _download_name(c.get(f"/api/sessions/{sid}/export/raw")) == "evilpac.exe"
         assert c.delete(f"/api/sessions/{sid}").status_code == 204
+
+
+@pytest.mark.parametrize("ending", [b"", b"\r\n", b"\r\n--cutboundary", b"\r\n--cutbound"])
+def test_a_multipart_body_without_its_closing_boundary_is_refused(world: World,
+                                                                  ending: bytes) -> None:
+    """A complete capture in a body cut off before its closing boundary was analysed as if
+    whole: now 400 ``incomplete_upload`` and nothing stored (the same body closed properly
+    is accepted)."""
+    b = "cutboundary"
+    head = (f"--{b}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"cut.cap\"\r\n"
+            "Content-Type: application/octet-stream\r\n\r\n").encode() + synthetic_capture(0)
+    headers = {"Content-Type": f"multipart/form-data; boundary={b}"}
+    with world.srv.client() as c:
+        before = {s["id"] for s in c.get("/api/sessions").json()}
+        r = c.post("/api/sessions", content=head + ending, headers=headers)
+        assert r.status_code == 400, r.text
+        assert r.json()["error"]["code"] == "incomplete_upload"
+        assert "closing boundary" in r.json()["error"]["message"]
+        assert {s["id"] for s in c.get("/api/sessions").json()} == before
+        ok = c.post("/api/sessions", content=head + f"\r\n--{b}--\r\n".encode(),
+                    headers=headers)
+        assert ok.status_code == 202, ok.text
+        wait_ready(c, ok.json()["id"])
+        assert c.delete(f"/api/sessions/{ok.json()['id']}").status_code == 204
+    assert not any((world.srv.data_dir / "tmp").iterdir())
