@@ -18,12 +18,13 @@ import time
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
-from pydantic import BaseModel, Field
+from pydantic import Field
 
 from app import audit
 from app.access import check_session, own_subject_or_new
 from app.auth import Clinician, CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
+from app.inputs import ApiIn
 from app.live_ports import allowed_ports, resolve_port
 from app.main import AppState, state_of
 from app.models import SUBJECT_CODE_PATTERN
@@ -33,7 +34,7 @@ router = APIRouter(prefix="/api/live", tags=["live"])
 State = Annotated[AppState, Depends(state_of)]
 
 
-class StartIn(BaseModel):
+class StartIn(ApiIn):
     port: str | None = None
     xbee_mode: Literal["at", "api1", "api2"] | None = None
     subject_code: str | None = Field(default=None, pattern=SUBJECT_CODE_PATTERN)
@@ -68,7 +69,7 @@ def _subject_id(st: AppState, who: Principal, code: str | None) -> str | None:
         return str(own_subject_or_new(s, who.id, code).id)
 
 
-class ConnectIn(BaseModel):
+class ConnectIn(ApiIn):
     port: str | None = None
     xbee_mode: Literal["at", "api1", "api2"] | None = None
 
@@ -88,7 +89,7 @@ def connect_live(body: ConnectIn, st: State, who: Clinician) -> dict[str, Any]:
     return {"port": port, "connected": True}
 
 
-class RecordIn(BaseModel):
+class RecordIn(ApiIn):
     subject_code: str | None = Field(default=None, pattern=SUBJECT_CODE_PATTERN)
 
 
@@ -144,7 +145,7 @@ def live_ports(st: State, who: Clinician) -> list[dict[str, Any]]:
             for p in allowed_ports(st.settings)]
 
 
-class StopIn(BaseModel):
+class StopIn(ApiIn):
     keep_connected: bool = Field(default=False, description="end the recording only: the "
                                  "suit stays connected for the next one")
     session_id: str | None = Field(default=None, description="stop only this recording "
@@ -168,7 +169,7 @@ def stop_live(request: Request, st: State, who: Clinician, body: StopIn | None =
     return {"session_id": sid, "connected": _manager(st).active}
 
 
-class MarkerIn(BaseModel):
+class MarkerIn(ApiIn):
     label: str = Field(default="marker", min_length=1, max_length=64)
 
 
@@ -190,7 +191,7 @@ def live_marker(body: MarkerIn, request: Request, st: State, who: Clinician
     return event
 
 
-class CalibrationIn(BaseModel):
+class CalibrationIn(ApiIn):
     module: str = Field(pattern="^M[1-7]$", description="the module to turn: M1 … M7")
 
 
