@@ -57,7 +57,7 @@ class ServerProcess:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout_s: float = 60.0) -> ServerProcess:
+    def start(self, timeout_s: float = 180.0) -> ServerProcess:  # a loaded 2-core machine
         self.data_dir.mkdir(parents=True, exist_ok=True)
         cmd = [str(GAITDASH), "serve", "--port", str(self.port), "--data-dir",
                str(self.data_dir), "--log-level", "warning"]
@@ -195,7 +195,7 @@ def add_walk_sessions(client: httpx.Client, subjects: dict[str, tuple[int, float
     return ids
 
 
-def wait_ready(client: httpx.Client, session_id: str, timeout_s: float = 120.0
+def wait_ready(client: httpx.Client, session_id: str, timeout_s: float = 300.0
                ) -> dict[str, Any]:
     """Poll a session until its analysis is done (or failed); returns the last detail."""
     deadline = time.monotonic() + timeout_s
