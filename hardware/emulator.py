@@ -36,10 +36,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import fcntl
 import itertools
 import json
 import os
 import signal
+import sys
 import termios
 import threading
 import time
@@ -96,6 +98,17 @@ def make_raw(fd: int) -> None:
     cc[termios.VTIME] = 0
     speed = termios.B115200
     termios.tcsetattr(fd, termios.TCSANOW, [iflag, oflag, cflag, lflag, speed, speed, cc])
+
+
+def _unread(fd: int | None) -> int:
+    """Bytes waiting to be read on a tty (FIONREAD); 0 if unknown."""
+    if fd is None:
+        return 0
+    try:
+        got = fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0")
+    except OSError:
+        return 0
+    return int.from_bytes(got, sys.byteorder)
 
 
 def open_raw_pty() -> tuple[int, int, str]:
@@ -258,6 +271,9 @@ class EmulatorCounters:
     stalls: int
     disconnects: int
     connections: int
+    #: bytes written but not yet read by the PC when the cable was pulled (they are lost,
+    #: as on a real unplug): a reader that lags on a busy machine loses that tail
+    bytes_unread_at_unplug: int
 
 
 # ------------------------------------------------------------------------------ the emulator
@@ -507,10 +523,12 @@ class Emulator:
         same faults."""
         if self.faults.disconnect_window(t_stream) is not None:
             if self._master is not None:
+                unread = _unread(self._slave)
                 self._disconnect()
                 self._unplugged_at = time.monotonic()
                 with self._lock:
                     self._c["disconnects"] += 1
+                    self._c["bytes_unread_at_unplug"] += unread
             return "disconnect"
         if self._master is None:
             self._replug()

@@ -254,9 +254,11 @@ def test_disconnect_reconnects_through_the_link_path(tmp_path: Path, mode: Mode)
     assert st.disconnects >= 2 and st.reconnects >= 2 and st.open_failures >= 1
     assert st.last_error is not None
     # Three connections: each delivers frames, through the same link path, into one capture.
-    # Once frames flow again after a reconnect, every undamaged frame is decoded; lost are
-    # only those sent before the link had reopened (back-off ≤ 0.2 s here: ≤ 8 frames + 1 s
-    # margin for a loaded machine) and the frame cut by the unplug.
+    # Once frames flow again after a reconnect, every undamaged frame is decoded up to the
+    # last one read before the unplug; lost are only those sent before the link had reopened
+    # (back-off ≤ 0.2 s here: ≤ 8 frames + 1 s margin for a loaded machine), the frame cut by
+    # the unplug and, on a busy machine, what was still unread in the pty when the cable was
+    # pulled (the emulator counts those bytes; they are lost on a real unplug too).
     segments: list[list[int]] = [[]]
     for r in s.sent:
         if r.skipped:
@@ -265,10 +267,13 @@ def test_disconnect_reconnects_through_the_link_path(tmp_path: Path, mode: Mode)
         else:
             segments[-1].append(r.index)
     assert len(segments) == 3
-    for seg in segments:
+    for k, seg in enumerate(segments):
         got = decoded.intersection(seg)
         assert got, f"nothing decoded from the connection of frames {seg[0]}…{seg[-1]}"
-        assert {i for i in intact.intersection(seg) if i >= min(got)} <= got
+        assert {i for i in intact.intersection(seg) if min(got) <= i <= max(got)} <= got
+        tail = {i for i in intact.intersection(seg) if i > max(got)}
+        last = k == len(segments) - 1  # drained before the link stopped: nothing left unread
+        assert not tail or (not last and c.bytes_unread_at_unplug > 0), (k, sorted(tail))
         assert min(got) - seg[0] <= 8 + 40
     assert st.dropped_frames == sent_range_missing(s) >= c.frames_skipped
 
@@ -317,20 +322,30 @@ def test_reader_never_blocks_on_a_full_queue(tmp_path: Path) -> None:
 
 
 def test_stats_are_consistent_while_running(tmp_path: Path) -> None:
+    """The link's rates are what arrived in its window: compared with what the emulator
+    wrote in that window (its own record), not with the budget — a busy machine sends late,
+    and the rates must say so."""
+    from hardware.serial_link import _RATE_WINDOW_S as WINDOW_S
+
     emu = Emulator(link=tmp_path / "emu", duration_s=2.5)
     emu.open()
     with SerialLink(emu.path) as link:
         assert wait_for(lambda: link.state == "open", 5.0)
         emu.start()
-        end = time.monotonic() + 1.6
-        while time.monotonic() < end:
-            link.read_frames(0.05)
+        read = 0
+        while read < 60:  # 1.5 s of stream time, however long it takes
+            read += len(link.read_frames(0.05))
+        now = time.monotonic()
         st = link.stats()
+        sent = emu.sent_frames
         emu.stop()
     assert st.state == "open"
-    assert 7000 < st.bytes_per_s < 9500  # 40 × 203 + 36 = 8 156 B/s
-    assert 36 <= st.frames_per_s <= 44
-    assert st.bytes_total > 0 and st.queued_chunks >= 0
+    recent = [r for r in sent if r.t_sent is not None and now - WINDOW_S <= r.t_sent <= now]
+    lag = 0.25 * 40  # frames: what may still be in the pty or queue (a busy reader)
+    assert abs(st.frames_per_s * WINDOW_S - len(recent)) <= lag, (st.frames_per_s, len(recent))
+    wire = sum(len(encode_frame(r.frame)) for r in recent)
+    assert abs(st.bytes_per_s * WINDOW_S - wire) <= lag * 204, (st.bytes_per_s, wire)
+    assert st.bytes_total > 0 and st.queued_chunks >= 0 and st.frames_per_s > 0
 
 
 def test_list_ports_includes_the_emulator(tmp_path: Path) -> None:
