@@ -8,14 +8,17 @@ the database row.
 from __future__ import annotations
 
 import io
+from collections.abc import Callable, Hashable, Iterator, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from app.byte_cache import ByteLRU
 from fusion import Analysis
 
-__all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz"]
+__all__ = ["StoredAnalysis", "analysis_summary", "analysis_to_npz", "load_npz", "open_npz"]
 
 _GROUPS = ("sensor_quat", "segment_quat", "euler_deg", "joint_angles_deg", "trajectories",
            "reference_euler_deg", "reference_segment_quat", "reference_joint_angles_deg",
@@ -51,7 +54,7 @@ class StoredAnalysis:
     """The arrays of a stored analysis, grouped as in :class:`fusion.Analysis`."""
 
     time_s: np.ndarray
-    groups: dict[str, dict[str, np.ndarray]]
+    groups: Mapping[str, Mapping[str, np.ndarray]]
     #: (k, 2) rest intervals of the pelvis in seconds (empty for analyses stored before them)
     still_periods_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     #: (k, 2) gaps in time the filter re-initialised after, in seconds (empty before them)
@@ -70,6 +73,55 @@ def load_npz(data: bytes) -> StoredAnalysis:
         return StoredAnalysis(z["time_s"].astype(np.float64), groups,
                               np.asarray(still, dtype=np.float64).reshape(-1, 2),
                               np.asarray(gaps, dtype=np.float64).reshape(-1, 2))
+
+
+class _LazyGroup(Mapping[str, np.ndarray]):
+    """One group's arrays by name, each read from the file only when asked for."""
+
+    def __init__(self, read: Callable[[str], np.ndarray], group: str, names: list[str]
+                 ) -> None:
+        self._read, self._group, self._names = read, group, tuple(names)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._names:
+            raise KeyError(name)
+        return self._read(f"{self._group}/{name}")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+
+def open_npz(path: Path, cache: ByteLRU[np.ndarray], key: Hashable) -> StoredAnalysis:
+    """A stored analysis whose arrays are read one member at a time, when first asked for,
+    and kept in ``cache`` (a byte budget: a forty-minute recording's arrays as float64 are
+    over half a GB, and a plot of its joints needs 6 of its ≈ 50 members). ``key`` names the
+    file in the cache (its checksum). Cached arrays are read-only: they are shared."""
+    with np.load(path, allow_pickle=False) as z:
+        members = list(z.files)
+        time_s = z["time_s"].astype(np.float64)
+        still = z["still_periods_s"] if "still_periods_s" in members else np.zeros((0, 2))
+        gaps = z["gap_spans_s"] if "gap_spans_s" in members else np.zeros((0, 2))
+
+    def read(member: str) -> np.ndarray:
+        arr = cache.get((key, member))
+        if arr is None:
+            with np.load(path, allow_pickle=False) as z:
+                arr = z[member].astype(np.float64)
+            arr.flags.writeable = False
+            cache.put((key, member), arr, arr.nbytes)
+        return arr
+
+    names: dict[str, list[str]] = {g: [] for g in _GROUPS}
+    for m in members:
+        if "/" in m:
+            group, name = m.split("/", 1)
+            names.setdefault(group, []).append(name)
+    return StoredAnalysis(time_s, {g: _LazyGroup(read, g, n) for g, n in names.items()},
+                          np.asarray(still, dtype=np.float64).reshape(-1, 2),
+                          np.asarray(gaps, dtype=np.float64).reshape(-1, 2))
 
 
 def _finite(x: float) -> float | None:

@@ -51,6 +51,7 @@ class AppState:
     viewers: Any = None
     upload_limiter: Any = None
     login_throttle: Any = None
+    series: Any = None  # app.series_service.SeriesService
 
 
 def state_of(request: Request) -> AppState:
@@ -84,6 +85,9 @@ def create_app(settings: Settings) -> FastAPI:
                          filter_settings=settings.filter_settings(),
                          load_recording=_load_recording)
         st = AppState(settings, db, store, jobs, WebSocketRegistry())
+        from app.series_service import SeriesService
+
+        st.series = SeriesService.from_settings(settings)
         from app.ratelimit import Limiter, parse_rate
 
         per, window = parse_rate(settings.upload_rate)
@@ -145,6 +149,7 @@ def create_app(settings: Settings) -> FastAPI:
             if st.emulator is not None:
                 st.emulator.stop()
             jobs.shutdown()
+            st.series.close()
             _stop_pool(st.import_pool)
             db.dispose()
 

@@ -45,41 +45,60 @@ class StoredArrays(Protocol):
     def groups(self) -> Mapping[str, Mapping[str, np.ndarray]]: ...
 
 
-def _bucket_extrema(yt: FloatArray, n_buckets: int, has_nan: bool) -> IntArray:
+#: values gathered per step of a bucketing pass: the memory a decimation needs beyond its
+#: input is a few times this (2 MB as float64) and its output, however long the window
+_CHUNK_VALUES: Final = 1 << 18
+
+
+def _argext(v: FloatArray) -> tuple[IntArray, IntArray]:
+    """Positions (b, k) of each bucket's min and max along axis 1 of ``v`` (b, w, k).
+
+    NaN-aware: a column that is all NaN in a bucket gets the bucket's first sample (a NaN
+    there), so the gap stays visible."""
+    if not np.isnan(v).any():
+        return v.argmin(axis=1), v.argmax(axis=1)
+    valid = ~np.isnan(v)
+    any_valid = valid.any(axis=1)
+    first_valid = valid.argmax(axis=1)
+    found = []
+    for fill, arg in ((np.inf, np.argmin), (-np.inf, np.argmax)):
+        pos = arg(np.where(valid, v, fill), axis=1)
+        # A column whose only values are ±inf could tie with the fill: take a real one.
+        bad = any_valid & ~np.take_along_axis(valid, pos[:, None, :], axis=1)[:, 0, :]
+        found.append(np.where(bad, first_valid, pos))
+    return found[0], found[1]
+
+
+def _bucket_extrema(y: FloatArray, n_buckets: int) -> IntArray:
     """Sorted unique indices of each column's min and max in each of ``n_buckets`` buckets of
-    (nearly) equal sample count, from ``yt`` = y transposed, (k, N) C-contiguous so that each
-    bucket's reduction runs over contiguous memory. NaN-aware: a column that is all NaN in a
-    bucket contributes the bucket's first sample (a NaN there), so the gap stays visible."""
-    n = yt.shape[1]
+    (nearly) equal sample count of ``y`` (N, k), taken a run of buckets at a time so that no
+    step gathers more than :data:`_CHUNK_VALUES` values (a forty-minute window is never
+    copied whole)."""
+    n, k = y.shape
     edges = (np.arange(n_buckets + 1, dtype=np.intp) * n) // n_buckets
-    starts = edges[:-1]
     width = int(np.diff(edges).max())
-    # Buckets one sample short repeat their last sample: it cannot change a min or a max, and
-    # argmin/argmax return the first occurrence, the real one.
-    rows = np.minimum(starts[:, None] + np.arange(width, dtype=np.intp)[None, :],
-                      (edges[1:] - 1)[:, None])                            # (b, w)
-    v = yt[:, rows]                                                        # (k, b, w)
-    if not has_nan:
-        pos_min, pos_max = v.argmin(axis=2), v.argmax(axis=2)              # (k, b)
-    else:
-        valid = ~np.isnan(v)
-        any_valid = valid.any(axis=2)
-        first_valid = valid.argmax(axis=2)
-        found = []
-        for fill, arg in ((np.inf, np.argmin), (-np.inf, np.argmax)):
-            pos = arg(np.where(valid, v, fill), axis=2)
-            # A column whose only values are ±inf could tie with the fill: take a real one.
-            bad = any_valid & ~np.take_along_axis(valid, pos[:, :, None], axis=2)[:, :, 0]
-            found.append(np.where(bad, first_valid, pos))
-        pos_min, pos_max = found
-    return np.unique(np.concatenate([(rows[np.arange(n_buckets), p]).ravel()
-                                     for p in (pos_min, pos_max)]))
+    step = max(1, _CHUNK_VALUES // (width * k))
+    offsets = np.arange(width, dtype=np.intp)[None, :]
+    kept: list[IntArray] = []
+    for b0 in range(0, n_buckets, step):
+        b1 = min(b0 + step, n_buckets)
+        # Buckets one sample short repeat their last sample: it cannot change a min or a
+        # max, and argmin/argmax return the first occurrence, the real one.
+        rows = np.minimum(edges[b0:b1, None] + offsets, (edges[b0 + 1:b1 + 1] - 1)[:, None])
+        pos_min, pos_max = _argext(y[rows])                                # (b, k) each
+        line = np.arange(b1 - b0)[:, None]
+        kept += [rows[line, pos_min].ravel(), rows[line, pos_max].ravel()]
+    return np.unique(np.concatenate(kept))
 
 
 def decimation_indices(y: ArrayLike, max_points: int) -> IntArray:
     """The sample indices :func:`decimate_minmax` keeps (ascending); all of them when
-    ``len(y) <= max_points``. Use it to pick samples of companion arrays (quaternions)."""
-    y2 = np.asarray(y, dtype=np.float64)
+    ``len(y) <= max_points``. Use it to pick samples of companion arrays (quaternions).
+    A float32 or float64 ``y`` is read where it is (a view of the stored arrays), not
+    copied."""
+    y2 = np.asarray(y)
+    if not np.issubdtype(y2.dtype, np.floating):
+        y2 = y2.astype(np.float64)
     if y2.ndim == 1:
         y2 = y2[:, None]
     if y2.ndim != 2:
@@ -93,11 +112,9 @@ def decimation_indices(y: ArrayLike, max_points: int) -> IntArray:
         raise ValueError(f"max_points={max_points} cannot hold the first and last sample and "
                          f"one min and max per column of {k} (needs ≥ {2 * k + 2})")
     ends = np.array([0, n - 1], dtype=np.intp)
-    yt = np.ascontiguousarray(y2.T)
-    has_nan = bool(np.isnan(yt).any())
 
     def keep(b: int) -> IntArray:
-        return np.union1d(_bucket_extrema(yt, b, has_nan), ends)
+        return np.union1d(_bucket_extrema(y2, b), ends)
 
     # Each bucket adds at most 2k indices, so this many buckets always fit...
     lo = (max_points - 2) // (2 * k)
@@ -265,16 +282,22 @@ def _payload(time_s: ArrayLike, data: Mapping[str, ArrayLike], kind: str, *, max
         raise ValueError(f"no {kind} series {', '.join(map(repr, unknown))} in this analysis; "
                          f"available: {', '.join(data) or 'none'}")
     t = np.asarray(time_s, dtype=np.float64)
-    window = np.ones(t.size, bool)
+    window: slice | NDArray[np.bool_] = slice(None)
     if t_range is not None:
         t0, t1 = map(float, t_range)
         if not t0 <= t1:
             raise ValueError(f"t_range must be (start, end) with start ≤ end, got {t_range}")
-        window = (t >= t0) & (t <= t1)
+        if t.size < 2 or bool(np.all(t[1:] >= t[:-1])):  # a time base: a slice, no copy
+            window = slice(int(np.searchsorted(t, t0, side="left")),
+                           int(np.searchsorted(t, t1, side="right")))
+        else:
+            window = (t >= t0) & (t <= t1)
     tw = t[window]
     series: dict[str, dict[str, Any]] = {}
     for name in names:
-        values = np.asarray(data[name], dtype=np.float64)[window]
+        values = np.asarray(data[name])[window]
+        if not np.issubdtype(values.dtype, np.floating):
+            values = values.astype(np.float64)
         if values.ndim == 1:
             values = values[:, None]
         idx = decimation_indices(values, max_points)

@@ -46,6 +46,13 @@ class Settings:
             seven-module CSV is ≈ 100 MB).
         seed_demo: on an empty database, add the synthetic demo session.
         analysis_workers: threads for analyses (the numba kernel releases the GIL).
+        series_workers, series_queue: processes that decimate the plots' series (apart from
+            the server's, so health, sign-in and revocation answer while they work), and how
+            many windows may wait for them before the next is answered 503.
+        series_cache_mib, analysis_cache_mib: byte budgets of what the series path keeps:
+            finished series JSON (in the server), the stored analyses' arrays read from
+            their files (in each series worker, and in the server for the 3D view and the
+            exports).
         public_origin: the origin browsers see (``https://gait.example.org``) when the server
             sits behind a TLS proxy; WebSockets from any other Origin are refused. Empty: the
             request's own ``Host`` is the only origin accepted.
@@ -72,6 +79,10 @@ class Settings:
     max_upload_bytes: int = 512 * _MIB
     seed_demo: bool = True
     analysis_workers: int = 1
+    series_workers: int = 1
+    series_queue: int = 64
+    series_cache_mib: int = 64
+    analysis_cache_mib: int = 256
     allow_remote: bool = False
     public_origin: str = ""
     dev_docs: bool = False
@@ -108,6 +119,10 @@ class Settings:
             raise ValueError("upload_concurrent must be ≥ 1")
         if self.analysis_workers < 1:
             raise ValueError("analysis_workers must be ≥ 1")
+        if self.series_workers < 1 or self.series_queue < 1:
+            raise ValueError("series_workers and series_queue must be ≥ 1")
+        if self.series_cache_mib < 0 or self.analysis_cache_mib < 0:
+            raise ValueError("series_cache_mib and analysis_cache_mib must be ≥ 0")
 
     def filter_settings(self) -> Any:
         """The ``fusion.FilterSettings`` of :attr:`filter_form`."""
@@ -144,6 +159,10 @@ class Settings:
             "upload_concurrent": int(env.get("GAITDASH_UPLOAD_CONCURRENT", "2")),
             "login_failures": env.get("GAITDASH_LOGIN_FAILURES", "5/900"),
             "filter_form": env.get("GAITDASH_FILTER", "extended"),
+            "series_workers": int(env.get("GAITDASH_SERIES_WORKERS", "1")),
+            "series_queue": int(env.get("GAITDASH_SERIES_QUEUE", "64")),
+            "series_cache_mib": int(env.get("GAITDASH_SERIES_CACHE_MIB", "64")),
+            "analysis_cache_mib": int(env.get("GAITDASH_ANALYSIS_CACHE_MIB", "256")),
         }
         kw.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kw)

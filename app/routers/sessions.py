@@ -7,7 +7,6 @@ import json
 import math
 from collections.abc import Iterator
 from datetime import datetime
-from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -19,7 +18,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import object_session
 
 from app.access import Need, check_session, visible_sessions
-from app.analysis_store import StoredAnalysis, load_npz
+from app.analysis_store import StoredAnalysis
 from app.audit import VIEW_COALESCE_S, record
 from app.auth import Clinician, CurrentPrincipal, Principal
 from app.credentials import revoke_where
@@ -36,6 +35,7 @@ from app.ingest import (
 from app.main import AppState, state_of
 from app.models import Analysis, Artifact, Job, Session, Subject, User, check_subject_code
 from app.revocation import cut
+from app.series_service import SeriesBusyError
 from app.times import UtcTime, naive_utc
 from app.upload import read_multipart
 from fusion.physiology import PHYSIOLOGICAL_RANGE_DEG
@@ -409,26 +409,12 @@ def _artifact_ref(st: AppState, who: Principal, session_id: str, kind: str,
         return str(st.store.path(art.relpath)), art.sha256
 
 
-@lru_cache(maxsize=16)
-def _stored_analysis(path: str, sha256: str) -> StoredAnalysis:
-    """Analyses are immutable artifacts: keyed by their checksum, loading once is enough."""
-    return load_npz(Path(path).read_bytes())
-
-
-@lru_cache(maxsize=128)
-def _series_cached(path: str, sha256: str, kind: str, max_points: int,
-                   t_range: tuple[float, float] | None = None) -> dict[str, Any]:
-    from app.series import stored_series_payload
-
-    return stored_series_payload(_stored_analysis(path, sha256), kind, max_points=max_points,
-                                 t_range=t_range)
-
-
 def stored_analysis(st: AppState, who: Principal, session_id: str, need: Need = "view"
                     ) -> StoredAnalysis:
-    """A session's stored analysis arrays (loaded once per artifact checksum) if ``who`` may
-    ``need`` them; 409 while it has none. The 3D viewer reads its poses through this too."""
-    return _stored_analysis(*_artifact_ref(st, who, session_id, "analysis", need))
+    """A session's stored analysis arrays (read member by member, kept within the byte
+    budget: ``app.series_service``) if ``who`` may ``need`` them; 409 while it has none. The
+    3D viewer reads its poses through this too."""
+    return st.series.stored(*_artifact_ref(st, who, session_id, "analysis", need))
 
 
 SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory",
@@ -436,24 +422,35 @@ SeriesKind = Literal["orientation", "segments", "euler", "joints", "trajectory",
                      "constraint_knees", "hinge_knees"]
 
 
-@router.get("/{session_id}/series", responses=ERRORS)
-def get_series(session_id: str, st: State, who: CurrentPrincipal,
-               kind: SeriesKind = "joints",
-               max_points: Annotated[int, Query(ge=10, le=200_000)] = 2000,
-               t0: Annotated[float | None, Query(description="zoom window start, s")] = None,
-               t1: Annotated[float | None, Query(description="zoom window end, s")] = None
-               ) -> dict[str, Any]:
+@router.get("/{session_id}/series", responses={**ERRORS, 503: {"model": ErrorBody}},
+            response_class=Response)
+async def get_series(session_id: str, st: State, who: CurrentPrincipal,
+                     kind: SeriesKind = "joints",
+                     max_points: Annotated[int, Query(ge=10, le=200_000)] = 2000,
+                     t0: Annotated[float | None, Query(description="zoom window start, s")
+                                   ] = None,
+                     t1: Annotated[float | None, Query(description="zoom window end, s")
+                                   ] = None
+                     ) -> Response:
     """Time series, decimated to ``max_points`` per series with each bucket's min and max;
-    with ``t0``/``t1`` only that window, decimated afresh (zooming in shows detail)."""
-    path, sha = _artifact_ref(st, who, session_id, "analysis")
-    if t0 is None and t1 is None:
-        return _series_cached(path, sha, kind, max_points)
-    lo = -math.inf if t0 is None else t0
-    hi = math.inf if t1 is None else t1
-    if not lo <= hi:
-        raise ApiError(422, "bad_window", f"t0 ({t0}) must not be after t1 ({t1})")
-    # zoom windows are many and each is asked once: rounded to 1 ms so pans reuse entries
-    return _series_cached(path, sha, kind, max_points, (round(lo, 3), round(hi, 3)))
+    with ``t0``/``t1`` only that window, decimated afresh (zooming in shows detail). Worked
+    out beside the request threads, at most ``series_queue`` windows at once (503 with
+    ``Retry-After`` beyond), identical windows once."""
+    path, sha = await asyncio.to_thread(_artifact_ref, st, who, session_id, "analysis")
+    window: tuple[float, float] | None = None
+    if t0 is not None or t1 is not None:
+        lo = -math.inf if t0 is None else t0
+        hi = math.inf if t1 is None else t1
+        if not lo <= hi:
+            raise ApiError(422, "bad_window", f"t0 ({t0}) must not be after t1 ({t1})")
+        # zoom windows are many and each is asked once: rounded to 1 ms so pans reuse entries
+        window = (round(lo, 3), round(hi, 3))
+    try:
+        body = await st.series.series_json(path, sha, kind, max_points, window)
+    except SeriesBusyError as e:
+        raise ApiError(503, "series_busy", f"{e}: try again in a moment",
+                       {"retry_after_s": 1}) from e
+    return Response(body, media_type="application/json")
 
 
 @router.get("/{session_id}/agreement", responses=ERRORS)
