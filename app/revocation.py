@@ -1,6 +1,7 @@
 """Cutting what a credential holds open: its WebSockets and its 3D viewers.
 
-Revoking a review link or signing out cuts at once (:func:`cut`); a credential that expires,
+Revoking a review link or signing out cuts at once (:func:`cut`: every socket of the credential
+closed together, none waiting for another's handshake); a credential that expires,
 or whose account is disabled from the command line (another process), is found by
 :func:`sweep`, which the server runs every ``SWEEP_EVERY_S`` seconds over the credentials that
 hold something open. HTTP requests need no cutting: each one resolves its credential afresh.
@@ -16,8 +17,8 @@ from typing import Any
 
 from app.credentials import valid_ids
 
-__all__ = ["CLOSE_REVOKED", "CLOSE_WITHDRAWN", "SWEEP_EVERY_S", "cut", "cut_viewers", "sweep",
-           "sweep_forever"]
+__all__ = ["CLOSE_REVOKED", "CLOSE_WAIT_S", "CLOSE_WITHDRAWN", "SWEEP_EVERY_S", "cut",
+           "cut_viewers", "sweep", "sweep_forever"]
 
 log = logging.getLogger("gaitdash.auth")
 
@@ -28,13 +29,23 @@ CLOSE_WITHDRAWN = 4403
 SWEEP_EVERY_S = 2.0
 
 
+#: how long a cut waits for one socket's closing handshake (the close frame itself leaves
+#: at once; a peer that is slow to answer it must not hold up the cut)
+CLOSE_WAIT_S = 1.0
+
+
+async def _close_one(ws: Any, code: int, reason: str) -> None:
+    with contextlib.suppress(Exception):  # already closing or closed, or slow to answer
+        await asyncio.wait_for(ws.close(code=code, reason=reason), CLOSE_WAIT_S)
+
+
 async def _close_all(sockets: Iterable[Any], reason: str, code: int = CLOSE_REVOKED) -> int:
-    n = 0
-    for ws in sockets:
-        with contextlib.suppress(Exception):  # already closing or closed
-            await ws.close(code=code, reason=reason)
-        n += 1
-    return n
+    """Close ``sockets`` all at once: a close waits for the peer's answer (a round trip, a
+    busy browser's), so one after the other a page's third socket heard of a revocation only
+    after the first two had been answered."""
+    doomed = list(sockets)
+    await asyncio.gather(*(_close_one(ws, code, reason) for ws in doomed))
+    return len(doomed)
 
 
 async def cut(st: Any, credential_ids: Iterable[str], reason: str = "credential revoked"

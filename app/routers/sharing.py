@@ -8,6 +8,7 @@ closes the colleague's open 3D views of them. Every share and its withdrawal is 
 
 from __future__ import annotations
 
+import asyncio
 from datetime import timedelta
 from typing import Annotated, Any
 
@@ -18,7 +19,7 @@ from sqlalchemy import select
 from app import accounts, credentials
 from app.access import check_session
 from app.audit import record
-from app.auth import Clinician
+from app.auth import Clinician, Principal
 from app.errors import ApiError, ErrorBody
 from app.main import AppState, state_of
 from app.models import Credential, Grant, Session, Subject, User, utcnow
@@ -86,19 +87,29 @@ def list_links(session_id: str, st: State, who: Clinician) -> list[LinkOut]:
 async def revoke_link(link_id: str, request: Request, st: State, who: Clinician) -> Response:
     """Revoke a review link now: its open pages lose their WebSockets and 3D views at once
     and every further request is refused."""
+    # the database work off the event loop: a write waiting for the database must not stall
+    # every open socket of the server (the page being cut among them)
+    session_id = await asyncio.to_thread(_revoke_link, st, who, link_id)
+    await cut(st, [link_id], "review link revoked")
+    await asyncio.to_thread(record, st, who, "share", session_id, request, link=link_id,
+                            revoked=True)
+    return Response(status_code=204)
+
+
+def _revoke_link(st: AppState, who: Principal, link_id: str) -> str:
+    """Revoke ``link_id`` if ``who`` may (the link's maker or the session's owner): its
+    session."""
     with st.db.session() as s:
         row = s.get(Credential, link_id)
         if row is None or row.kind != "review":
             raise ApiError(404, "not_found", f"no review link {link_id}")
         assert row.session_id is not None
-        session_id = row.session_id
+        session_id = str(row.session_id)
         sess = s.get(Session, session_id)
         if row.created_by != who.id and (sess is None or sess.owner != who.id):
             raise ApiError(403, "forbidden", "only the session's owner revokes its links")
     credentials.revoke(st.db, link_id)
-    await cut(st, [link_id], "review link revoked")
-    record(st, who, "share", session_id, request, link=link_id, revoked=True)
-    return Response(status_code=204)
+    return session_id
 
 
 class GrantIn(BaseModel):
