@@ -65,8 +65,13 @@ class RecordedPoses:
     @classmethod
     def from_groups(cls, time_s: FloatArray, groups: Mapping[str, Mapping[str, FloatArray]]
                     ) -> RecordedPoses:
-        return cls(time_s, groups.get("segment_quat", {}), groups.get("sensor_quat", {}),
-                   groups.get("reference_segment_quat", {}), groups.get("trajectories", {}))
+        # the arrays themselves, held for the viewer's life: a stored analysis's groups read
+        # from the file when asked (app.analysis_store.open_npz), not once per pose
+        def held(g: str) -> dict[str, FloatArray]:
+            return dict(groups.get(g, {}))
+
+        return cls(time_s, held("segment_quat"), held("sensor_quat"),
+                   held("reference_segment_quat"), held("trajectories"))
 
 
 class BodyScene:

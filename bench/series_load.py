@@ -5,7 +5,9 @@ Usage (from the repository root)::
 
     python -m bench.series_load                 # 40-minute session at 200 Hz
     python -m bench.series_load --minutes 5     # quicker
-    python -m bench.series_load --server-pythonpath /path/to/other/checkout   # "before"
+    python -m bench.series_load --data-dir /tmp/sl --prepare-only   # analyse once, then:
+    python -m bench.series_load --data-dir /tmp/sl                  # this checkout
+    python -m bench.series_load --data-dir /tmp/sl --server-pythonpath /other/checkout
 
 A ``gaitdash serve`` subprocess (``tests/_server.py``) on 127.0.0.1 with a temporary data
 directory; the session is the synthetic walk (≈ 12 s) looped by the device model to
@@ -72,12 +74,32 @@ def make_capture(minutes: float, seed: int = 0) -> bytes:
     return out.getvalue()
 
 
+def _rss_kib(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
 def rss_mib(pid: int) -> float:
-    """Resident memory of ``pid`` (MiB), from /proc."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+    """Resident memory (MiB) of ``pid`` and its child processes (the import and series
+    workers), from /proc."""
+    todo, total = [pid], 0
+    while todo:
+        p = todo.pop()
+        total += _rss_kib(p)
+        todo += _children(p)
+    return total / 1024
 
 
 class Watch(threading.Thread):
@@ -158,6 +180,28 @@ def run_round(srv: ServerProcess, name: str, paths: list[str]) -> Round:
                  before, max([before, *watch.rss]), rss_mib(pid))
 
 
+def _session(c: httpx.Client, minutes: float) -> tuple[str, float]:
+    """A ready session of ``minutes`` (one already there, or uploaded now): id, end time."""
+    for row in c.get("/api/sessions").json():
+        if row.get("source_filename") == f"long-{minutes:g}min.cap" and row["state"] == "ready":
+            detail = c.get(f"/api/sessions/{row['id']}").json()
+            print(f"session: {minutes:g} min at 200 Hz, analysed before", flush=True)
+            return str(row["id"]), float(detail["timeline"]["t1"])
+    t = time.perf_counter()
+    capture = make_capture(minutes)
+    print(f"session: {minutes:g} min at 200 Hz, capture {len(capture) / 2**20:.0f} MiB "
+          f"(made in {time.perf_counter() - t:.0f} s)", flush=True)
+    t = time.perf_counter()
+    r = c.post("/api/sessions", timeout=600,
+               files=[("file", (f"long-{minutes:g}min.cap", io.BytesIO(capture)))])
+    r.raise_for_status()
+    sid = str(r.json()["id"])
+    detail = wait_ready(c, sid, timeout_s=3600)
+    assert detail["state"] == "ready", detail
+    print(f"uploaded and analysed in {time.perf_counter() - t:.0f} s", flush=True)
+    return sid, float(detail["timeline"]["t1"])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=40.0)
@@ -165,30 +209,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--window-s", type=float, default=600.0)
     ap.add_argument("--server-pythonpath", default=None,
                     help="run the server from another checkout (PYTHONPATH of the server only)")
+    ap.add_argument("--data-dir", type=Path, default=None,
+                    help="keep the server's data here and reuse a session analysed there "
+                         "before (the long analysis once, e.g. for a before/after pair)")
+    ap.add_argument("--prepare-only", action="store_true",
+                    help="upload and analyse the session, then stop (needs --data-dir)")
     args = ap.parse_args(argv)
     if not 1 <= args.clients <= 1000:
         ap.error("--clients must be 1 … 1000")
-    t = time.perf_counter()
-    capture = make_capture(args.minutes)
-    print(f"session: {args.minutes:g} min at 200 Hz, capture {len(capture) / 2**20:.0f} MiB "
-          f"(made in {time.perf_counter() - t:.0f} s)", flush=True)
+    if args.prepare_only and args.data_dir is None:
+        ap.error("--prepare-only needs --data-dir")
     env = {"PYTHONPATH": args.server_pythonpath} if args.server_pythonpath else {}
     with tempfile.TemporaryDirectory(prefix="gaitdash-series-load-") as tmp:
-        srv = ServerProcess(Path(tmp) / "data", env=env)
+        srv = ServerProcess(args.data_dir or Path(tmp) / "data", env=env)
         srv.start()
         try:
             with srv.client() as c:
-                t = time.perf_counter()
-                r = c.post("/api/sessions", files=[("file", ("long.cap", io.BytesIO(capture)))],
-                           timeout=600)
-                r.raise_for_status()
-                sid = r.json()["id"]
-                detail = wait_ready(c, sid, timeout_s=3600)
-                assert detail["state"] == "ready", detail
-                t_end = float(detail["timeline"]["t1"])
-            print(f"uploaded and analysed in {time.perf_counter() - t:.0f} s; "
-                  f"{os.cpu_count()} CPUs; server {args.server_pythonpath or 'this checkout'}",
+                sid, t_end = _session(c, args.minutes)
+            print(f"{os.cpu_count()} CPUs; server {args.server_pythonpath or 'this checkout'}",
                   flush=True)
+            if args.prepare_only:
+                return 0
             base = f"/api/sessions/{sid}/series"
             page = [f"{base}?kind=joints&max_points=2000"] * args.clients
             span = max(t_end - args.window_s, 1.0)
