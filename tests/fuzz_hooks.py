@@ -71,7 +71,9 @@ def _nonfinite(case: Any, literal: str) -> Any:
     if fields and isinstance(case.body, dict):
         text = json.dumps({**case.body, fields[0]: "__NONFINITE__"})
         case.body = text.replace('"__NONFINITE__"', literal).encode()
-        case.media_type = "application/json"
+        case.media_type = "application/json"  # as JSON, whatever type the phase chose
+        case.headers = {k: v for k, v in (case.headers or {}).items()
+                        if k.lower() != "content-type"}
     elif query:
         given = case.query if isinstance(case.query, dict) else {}
         case.query = {**given, query[0]: literal.lower().replace("infinity", "inf")}

@@ -149,8 +149,8 @@ def test_no_request_the_schema_allows_or_nearly_allows_makes_a_5xx(tmp_path: Pat
     wrong = sorted({(r.method, r.path, r.status, r.code) for r in oversized
                     if (r.status, r.code) != (413, "body_too_large")})
     assert not wrong, wrong
-    wrong = sorted({(r.method, r.path, r.status, r.code) for r in nonfinite
-                    if r.status != 422 or ("finite_number" not in r.kinds
+    wrong = sorted({(r.method, r.path, r.status, r.code, tuple(sorted(r.kinds)))
+                    for r in nonfinite if r.status != 422 or ("finite_number" not in r.kinds
                                            and not r.path.startswith("/api/modules/"))})
     assert not wrong, wrong
     reached = {r.path.rsplit("/", 1)[-1] if r.path.startswith("/api/sessions/") else r.path

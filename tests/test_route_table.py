@@ -279,6 +279,8 @@ def test_every_number_a_door_takes_is_held_finite(tmp_path: Path, world: World) 
             url = world.srv.url + _url(door, world.fill)
             for param in route.dependant.body_params:
                 model = param.field_info.annotation
+                # an optional body (``StopIn | None``) is its model
+                model = next((a for a in get_args(model) if a is not type(None)), model)
                 if not (isinstance(model, type) and issubclass(model, BaseModel)):
                     assert (method, path) in FREE_FORM_BODIES, f"{door}: body {model}"
                     continue
