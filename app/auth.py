@@ -17,6 +17,7 @@ from datetime import datetime
 from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import Depends, Request, WebSocket
+from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers
 
 from app.credentials import CredentialInfo, csrf_token, resolve
@@ -143,15 +144,20 @@ CREDENTIAL_INVALID = ("this sign-in or link has expired or was revoked: sign in 
                       "for a new link)")
 
 
-def current_principal(request: Request) -> Principal:
+async def current_principal(request: Request) -> Principal:
     """The request's principal, or 401 (no or invalid credential) / 403 (a cookie-borne
-    change without its CSRF token or from a foreign Origin)."""
+    change without its CSRF token or from a foreign Origin).
+
+    Async: the gate has resolved the credential already (in a thread), so this waits for
+    nothing — as a sync dependency it took a request thread per request, and 200 series
+    requests queued everything else behind them (``bench/series_load.py``)."""
     st = _state(request)
     token, via_cookie = presented_token(request.headers, request.cookies)
     if token is None:
         raise ApiError(401, "unauthenticated", UNAUTHENTICATED)
     stashed = getattr(request.state, "credential", None)  # resolved by app.gate already
-    info = stashed[1] if stashed is not None and stashed[0] == token else resolve(st.db, token)
+    info = stashed[1] if stashed is not None and stashed[0] == token else \
+        await run_in_threadpool(resolve, st.db, token)
     if info is None:
         raise ApiError(401, "credential_invalid", CREDENTIAL_INVALID)
     if via_cookie and request.method not in SAFE_METHODS:
@@ -166,14 +172,14 @@ def current_principal(request: Request) -> Principal:
     return who
 
 
-def require_clinician(who: Annotated[Principal, Depends(current_principal)]) -> Principal:
+async def require_clinician(who: Annotated[Principal, Depends(current_principal)]) -> Principal:
     if not who.clinical:
         raise ApiError(403, "review_only", "a review link shows its one session and nothing "
                        "else")
     return who
 
 
-def require_admin(who: Annotated[Principal, Depends(current_principal)]) -> Principal:
+async def require_admin(who: Annotated[Principal, Depends(current_principal)]) -> Principal:
     if who.role != "admin":
         raise ApiError(403, "admin_only", "only an administrator manages accounts")
     return who

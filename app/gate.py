@@ -3,7 +3,8 @@ answered 401 before a byte of its body is read, and every body but an upload's i
 
 FastAPI reads (and parses) a route's JSON body before it resolves the route's dependencies,
 so without this an anonymous client could make the server swallow a 200 MB body before it
-hears 401. Here the credential is resolved once (in a thread: it is a database lookup) and
+hears 401. Here the credential is resolved once (in a thread: it is a database lookup; concurrent
+requests with one token share the lookup) and
 left in the request's state for :func:`app.auth.current_principal`, which still decides
 roles, CSRF and Origin. Every body stops at :data:`MAX_JSON_BYTES` (this API's JSON inputs are
 a few kilobytes) — by the route, never by the Content-Type a client chooses: only the routes
@@ -13,7 +14,9 @@ that multipart skipped let a stranger make the server buffer 600 MiB at the sign
 
 from __future__ import annotations
 
+import asyncio
 import json
+from typing import Any
 
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers
@@ -21,7 +24,7 @@ from starlette.requests import cookie_parser
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.auth import CREDENTIAL_INVALID, UNAUTHENTICATED, is_public_path, presented_token
-from app.credentials import resolve
+from app.credentials import CredentialInfo, resolve
 from app.upload import is_upload_path
 
 __all__ = ["MAX_JSON_BYTES", "CredentialGate"]
@@ -55,6 +58,20 @@ class CredentialGate:
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
+        #: credentials being resolved now, by token: a burst with one token (a page's plots,
+        #: 200 series requests) shares one lookup instead of taking every request thread —
+        #: whose interpreter lock then delayed even the event loop's own answers
+        self._resolving: dict[str, asyncio.Future[CredentialInfo | None]] = {}
+
+    async def _resolve(self, db: Any, token: str) -> CredentialInfo | None:
+        """:func:`app.credentials.resolve`, one lookup per token at a time (a request that
+        arrives while one runs takes its answer: at most that lookup's age, milliseconds)."""
+        running = self._resolving.get(token)
+        if running is None:
+            running = asyncio.ensure_future(run_in_threadpool(resolve, db, token))
+            self._resolving[token] = running
+            running.add_done_callback(lambda _f: self._resolving.pop(token, None))
+        return await asyncio.shield(running)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -70,7 +87,7 @@ class CredentialGate:
                 await _error(send, 401, "unauthenticated", UNAUTHENTICATED)
                 return
             if st is not None:
-                info = await run_in_threadpool(resolve, st.db, token)
+                info = await self._resolve(st.db, token)
                 if info is None:
                     await _error(send, 401, "credential_invalid", CREDENTIAL_INVALID)
                     return

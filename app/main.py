@@ -54,7 +54,9 @@ class AppState:
     series: Any = None  # app.series_service.SeriesService
 
 
-def state_of(request: Request) -> AppState:
+async def state_of(request: Request) -> AppState:
+    """The server's state (a dependency: async, since it waits for nothing — a sync one took a
+    request thread from the pool every route shares)."""
     st: AppState | None = getattr(request.app.state, "gaitdash", None)
     if st is None:
         raise ApiError(503, "starting", "the server is still starting")

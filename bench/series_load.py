@@ -30,15 +30,16 @@ from __future__ import annotations
 import argparse
 import asyncio
 import io
+import multiprocessing
 import os
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -102,28 +103,48 @@ def rss_mib(pid: int) -> float:
     return total / 1024
 
 
-class Watch(threading.Thread):
-    """Health latencies (ms) and the server's resident memory while it runs."""
+def _watch(url: str, pid: int, stop: Any, ready: Any, out: Any) -> None:
+    """In a process of its own: health latencies (ms) and the server's resident memory until
+    ``stop`` is set — apart from the load's client, whose parsing of 200 answers would hold
+    a thread's interpreter lock and be measured as the server's latency."""
+    health_ms: list[float] = []
+    rss: list[float] = []
+    with httpx.Client(timeout=60) as c:
+        next_rss = 0.0
+        while not stop.is_set():
+            t = time.perf_counter()
+            r = c.get(f"{url}/api/health")
+            if r.status_code == 200:
+                health_ms.append((time.perf_counter() - t) * 1e3)
+                ready.set()
+            if time.monotonic() >= next_rss:
+                rss.append(rss_mib(pid))
+                next_rss = time.monotonic() + 0.1
+            stop.wait(PROBE_EVERY_S)
+    out.send((health_ms, rss))
+
+
+class Watch:
+    """The prober process of :func:`_watch`, started and stopped around a round."""
 
     def __init__(self, url: str, pid: int) -> None:
-        super().__init__(daemon=True)
-        self.url, self.pid = url, pid
+        ctx = multiprocessing.get_context("spawn")
+        self.stop, self._ready = ctx.Event(), ctx.Event()
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_watch, args=(url, pid, self.stop, self._ready, send),
+                                 daemon=True)
         self.health_ms: list[float] = []
         self.rss: list[float] = []
-        self.stop = threading.Event()
 
-    def run(self) -> None:
-        with httpx.Client(timeout=60) as c:
-            next_rss = 0.0
-            while not self.stop.is_set():
-                t = time.perf_counter()
-                r = c.get(f"{self.url}/api/health")
-                if r.status_code == 200:
-                    self.health_ms.append((time.perf_counter() - t) * 1e3)
-                if time.monotonic() >= next_rss:
-                    self.rss.append(rss_mib(self.pid))
-                    next_rss = time.monotonic() + 0.1
-                self.stop.wait(PROBE_EVERY_S)
+    def start(self) -> None:
+        """Started, and probing: returns once a first health answer arrived."""
+        self._proc.start()
+        if not self._ready.wait(120):
+            raise RuntimeError("the prober got no health answer in 120 s")
+
+    def join(self) -> None:
+        self.health_ms, self.rss = self._recv.recv()
+        self._proc.join()
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ database backend it runs on.
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
@@ -19,12 +20,16 @@ State = Annotated[AppState, Depends(state_of)]
 
 
 @router.get("/health")
-def health(request: Request, st: State) -> dict[str, Any]:
+async def health(request: Request, st: State) -> dict[str, Any]:
     """``{"status": "ok"}`` once the server has started (503 before); with a clinician's
-    credential also ``database``."""
+    credential also ``database``.
+
+    Async, so an anonymous probe is answered on the event loop: as a sync route it queued in
+    the request threads behind 200 series requests' sign-in checks (p99 166 ms on a loaded
+    machine, ``bench/series_load.py``). Only a presented credential is looked up, in a thread."""
     out: dict[str, Any] = {"status": "ok"}
     token, _ = presented_token(request.headers, request.cookies)
-    info = resolve(st.db, token) if token else None
+    info = await asyncio.to_thread(resolve, st.db, token) if token else None
     if info is not None and info.kind != "review":
         out["database"] = st.db.engine.dialect.name
     return out
