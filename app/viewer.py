@@ -15,6 +15,7 @@ trajectories anchored at each segment's standing joint and scaled by its length.
 from __future__ import annotations
 
 import logging
+import math
 import secrets
 import threading
 import time
@@ -28,7 +29,8 @@ from fusion.conventions import SEGMENTS
 from fusion.rotations import FloatArray, quat_multiply, rotate
 from fusion.skeleton import BodyDimensions, facing_correction, pose_body
 
-__all__ = ["COLOURS", "RecordedPoses", "Viewer", "ViewerHub", "build_playback_html"]
+__all__ = ["COLOURS", "RecordedPoses", "Viewer", "ViewerHub", "ViewerLimitError",
+           "build_playback_html"]
 
 log = logging.getLogger("gaitdash.viewer")
 
@@ -269,18 +271,31 @@ class Viewer:
             self.server.stop()
 
 
+class ViewerLimitError(RuntimeError):
+    """A principal holds as many viewers as it may, none of which may be closed for a new one
+    (all still opening, or opened and not yet reached by their page)."""
+
+    def __init__(self, message: str, retry_after_s: int) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
 class ViewerHub:
     """The open viewers of this process, each bound to one principal and one session.
 
     A viewer nobody is connected to closes after ``IDLE_CLOSE_S``; a principal may hold at
-    most ``per_principal`` (a viser server is a thread and a port). A live viewer is posed by
-    one background thread from the live manager's newest state.
+    most ``per_principal`` (a viser server is a thread and a port), counting the ones still
+    being started. A live viewer is posed by one background thread from the live manager's
+    newest state.
     """
 
     def __init__(self, per_principal: int = 8,
                  live_state: Callable[[], Any] | None = None) -> None:
         self._lock = threading.Lock()
         self._viewers: dict[str, Viewer] = {}
+        #: per principal, how many viewers are being started (slots reserved, no server
+        #: yet): counted against the cap, so concurrent opens cannot overshoot it
+        self._opening: dict[str, int] = {}
         self.per_principal = per_principal
         self._live_state = live_state
         self._stop = threading.Event()
@@ -288,14 +303,49 @@ class ViewerHub:
         self._thread.start()
 
     def open(self, viewer_factory: Callable[[], Viewer], principal_id: str) -> Viewer:
+        """A new viewer from ``viewer_factory`` for ``principal_id``, its slot reserved under
+        the lock before its server starts. At the cap, the principal's least recently seen
+        viewer that its page has reached goes (a tab left open elsewhere); if there is none —
+        every slot is opening or waiting for its page — :class:`ViewerLimitError`."""
+        evicted = self._reserve(principal_id)
+        started = False
+        try:
+            if evicted is not None:
+                evicted.close()
+            viewer = viewer_factory()
+            started = True
+        finally:
+            with self._lock:
+                self._opening[principal_id] -= 1
+                if not self._opening[principal_id]:
+                    del self._opening[principal_id]
+                if started:
+                    self._viewers[viewer.id] = viewer
+        return viewer
+
+    def _reserve(self, principal_id: str) -> Viewer | None:
+        """Reserve one of ``principal_id``'s slots; the viewer to close for it, if any."""
+        now = time.monotonic()
         with self._lock:
             mine = [v for v in self._viewers.values() if v.principal_id == principal_id]
-        if len(mine) >= self.per_principal:  # the oldest goes: a tab left open elsewhere
-            self.close(min(mine, key=lambda v: v.last_seen).id)
-        viewer = viewer_factory()
-        with self._lock:
-            self._viewers[viewer.id] = viewer
-        return viewer
+            opening = self._opening.get(principal_id, 0)
+            evicted = None
+            if len(mine) + opening >= self.per_principal:
+                reached = [v for v in mine if v.ever_connected]
+                if not reached:
+                    # a slot frees when a waiting viewer's page connects (it may then go) or
+                    # when the reaper closes it for never having been reached
+                    waits = [v.created + NEVER_CONNECTED_S - now for v in mine] + \
+                        [NEVER_CONNECTED_S] * opening
+                    raise ViewerLimitError(
+                        f"at most {self.per_principal} 3D views may be open at once for one "
+                        f"account or review link, and all {self.per_principal} are opening or "
+                        "waiting for their page: close one (another tab's) and try again",
+                        retry_after_s=max(1, math.ceil(min(waits)) + 1))
+                evicted = min(reached, key=lambda v: v.last_seen)
+                del self._viewers[evicted.id]
+            self._opening[principal_id] = opening + 1
+        return evicted
 
     def get(self, viewer_id: str) -> Viewer | None:
         with self._lock:

@@ -3,13 +3,22 @@ docstring)."""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import io
+import os
+import threading
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import httpx
 import pytest
+import websockets
 from _server import ServerProcess, synthetic_capture, wait_ready
+
+VISER_PROTOCOL = "viser-v" + __import__("viser").__version__
 
 
 @dataclass
@@ -142,3 +151,78 @@ def test_a_multipart_body_without_its_closing_boundary_is_refused(world: World,
         wait_ready(c, ok.json()["id"])
         assert c.delete(f"/api/sessions/{ok.json()['id']}").status_code == 204
     assert not any((world.srv.data_dir / "tmp").iterdir())
+
+
+def _listening_ports(pid: int) -> set[int]:
+    """TCP ports process ``pid`` listens on (its socket inodes matched in /proc/net/tcp*):
+    the viser servers it runs, beside its own HTTP port."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        with contextlib.suppress(OSError):
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+            if link.startswith("socket:["):
+                inodes.add(link[8:-1])
+    ports = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            cells = line.split()
+            if cells[3] == "0A" and cells[9] in inodes:  # LISTEN
+                ports.add(int(cells[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+def test_concurrent_viewer_opens_stay_within_the_cap(world: World) -> None:
+    """30 viewer opens at once by one account once left 13 viser servers running against a
+    cap of 8 (the count was read, then every thread started a server): now each open
+    reserves its slot under the hub's lock first. Tried: 30 simultaneous opens; the viser
+    servers counted by the server process's listening sockets; one closed, one opened again;
+    a viewer its page has reached (a tab left open elsewhere) still gives way to a new one."""
+    cap, tries = 8, 30
+    url = f"/api/sessions/{world.session}/viewer"
+    own_port = {world.srv.port}
+    assert world.srv.proc is not None
+    pid = world.srv.proc.pid
+    before = _listening_ports(pid) - own_port
+    start = threading.Barrier(tries)
+
+    def open_one(_: int) -> httpx.Response:
+        with world.srv.client() as c:
+            start.wait()
+            return c.post(url)
+
+    with ThreadPoolExecutor(tries) as pool:
+        answers = list(pool.map(open_one, range(tries)))
+    made = [r.json()["viewer_id"] for r in answers if r.status_code == 201]
+    refused = [r for r in answers if r.status_code != 201]
+    running = _listening_ports(pid) - own_port - before
+    assert len(made) == cap and len(running) == cap, ([r.status_code for r in answers],
+                                                      running)
+    for r in refused:
+        assert r.status_code == 429, r.text
+        assert r.json()["error"]["code"] == "too_many_viewers"
+        assert f"at most {cap} 3D views" in r.json()["error"]["message"]
+        assert int(r.headers["retry-after"]) >= 1
+    with world.srv.client() as c:
+        for vid in made:  # every viewer answered is alive: none was closed for another
+            assert c.get(f"/viser/{vid}/").status_code == 200
+        assert c.delete(f"/api/viewers/{made[0]}").status_code == 204
+        again = c.post(url)
+        assert again.status_code == 201, again.text
+        made[0] = again.json()["viewer_id"]
+        assert c.post(url).status_code == 429
+
+        async def reach(vid: str) -> None:  # as the page does: its scene's WebSocket
+            async with websockets.connect(
+                    f"{world.srv.ws_url}/viser/{vid}", origin=world.srv.url,  # type: ignore[arg-type]
+                    subprotocols=[VISER_PROTOCOL],  # type: ignore[list-item]
+                    additional_headers=world.srv.headers) as ws:
+                await ws.recv()
+
+        asyncio.run(reach(made[3]))
+        newest = c.post(url)
+        assert newest.status_code == 201, newest.text
+        assert c.get(f"/viser/{made[3]}/").status_code == 404  # the reached one gave way
+        made[3] = newest.json()["viewer_id"]
+        for vid in made:
+            assert c.delete(f"/api/viewers/{vid}").status_code == 204
+    assert _listening_ports(pid) - own_port == before

@@ -17,6 +17,7 @@ import json
 import logging
 import math
 import time
+from collections.abc import Callable
 from typing import Annotated, Any
 
 import msgspec
@@ -30,7 +31,7 @@ from app.auth import CurrentPrincipal, Principal, websocket_principal
 from app.errors import ApiError
 from app.inputs import finite_query
 from app.main import AppState, state_of
-from app.viewer import RecordedPoses, Viewer, build_playback_html
+from app.viewer import RecordedPoses, Viewer, ViewerLimitError, build_playback_html
 from app.viser_page import viser_page
 
 router = APIRouter(tags=["viewer"])
@@ -78,9 +79,8 @@ async def open_session_viewer(session_id: str, request: Request, st: State,
     """A 3D viewer of one recorded session, for the asking principal only."""
     poses, height = await asyncio.to_thread(_recorded, st, who, session_id)
     await asyncio.to_thread(record, st, who, "view_3d", session_id, request)
-    viewer = await asyncio.to_thread(
-        st.viewers.open, lambda: Viewer(who.id, session_id, height_m=height, poses=poses,
-                                        credential_id=who.credential_id), who.id)
+    viewer = await _open(st, who, lambda: Viewer(who.id, session_id, height_m=height,
+                                                 poses=poses, credential_id=who.credential_id))
     return _viewer_out(viewer)
 
 
@@ -101,10 +101,19 @@ async def open_live_viewer(request: Request, st: State, who: CurrentPrincipal
                        "a recording")
     height = await asyncio.to_thread(_live_height, st, who, sid)
     await asyncio.to_thread(record, st, who, "view_3d", sid, request, live=True)
-    viewer = await asyncio.to_thread(
-        st.viewers.open, lambda: Viewer(who.id, sid, height_m=height, live=True,
-                                        credential_id=who.credential_id), who.id)
+    viewer = await _open(st, who, lambda: Viewer(who.id, sid, height_m=height, live=True,
+                                                 credential_id=who.credential_id))
     return _viewer_out(viewer)
+
+
+async def _open(st: AppState, who: Principal, factory: Callable[[], Viewer]) -> Viewer:
+    """A viewer in one of ``who``'s slots (reserved before its server starts), or 429."""
+    try:
+        return await asyncio.to_thread(st.viewers.open, factory, who.id)
+    except ViewerLimitError as e:
+        raise ApiError(429, "too_many_viewers", str(e),
+                       {"limit": st.viewers.per_principal,
+                        "retry_after_s": e.retry_after_s}) from e
 
 
 def _live_height(st: AppState, who: Principal, session_id: str) -> float | None:
