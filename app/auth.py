@@ -21,6 +21,7 @@ from starlette.datastructures import Headers
 
 from app.credentials import CredentialInfo, csrf_token, resolve
 from app.errors import ApiError
+from app.origins import origin_ok
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -108,27 +109,16 @@ def presented_token(headers: Headers, cookies: Mapping[str, str]) -> tuple[str |
     return (token, True) if token else (None, False)
 
 
-def _origin_ok(origin: str | None, host: str, scheme: str, public_origin: str) -> bool:
-    if origin is None:
-        return True
-    if public_origin:
-        return origin == public_origin
-    return bool(host) and origin == f"{scheme}://{host}"
-
-
-def origin_allowed(ws: WebSocket, public_origin: str = "") -> bool:
+def origin_allowed(ws: WebSocket, allowed: tuple[str, ...]) -> bool:
     """Cross-site WebSocket hijacking guard: a browser always sends ``Origin`` on a WebSocket
     handshake, and a page of another site must not ride on this one's credentials. Accepted:
-    no Origin (not a browser), the configured public origin, or the origin the request itself
-    names (scheme + ``Host``)."""
-    scheme = "https" if ws.url.scheme == "wss" else "http"
-    return _origin_ok(ws.headers.get("origin"), ws.headers.get("host", ""), scheme,
-                      public_origin)
+    no Origin (not a browser) or one of ``allowed`` (``Settings.origins``: the configured
+    public origin or the bind address — never the request's own ``Host``)."""
+    return origin_ok(ws.headers.get("origin"), allowed)
 
 
-def request_origin_allowed(request: Request, public_origin: str = "") -> bool:
-    return _origin_ok(request.headers.get("origin"), request.headers.get("host", ""),
-                      request.url.scheme, public_origin)
+def request_origin_allowed(request: Request, allowed: tuple[str, ...]) -> bool:
+    return origin_ok(request.headers.get("origin"), allowed)
 
 
 def _state(conn: Any) -> Any:
@@ -155,7 +145,7 @@ def current_principal(request: Request) -> Principal:
     if info is None:
         raise ApiError(401, "credential_invalid", CREDENTIAL_INVALID)
     if via_cookie and request.method not in SAFE_METHODS:
-        if not request_origin_allowed(request, st.settings.public_origin):
+        if not request_origin_allowed(request, st.settings.origins):
             raise ApiError(403, "foreign_origin", "refused: the request comes from another "
                            "site")
         if request.headers.get(CSRF_HEADER, "") != csrf_token(token):
@@ -188,7 +178,7 @@ def websocket_principal(ws: WebSocket) -> tuple[Principal | None, str]:
     """A WebSocket's principal (cookie or bearer header of the handshake) after the Origin
     check, or None and why it is refused."""
     st = _state(ws)
-    if not origin_allowed(ws, st.settings.public_origin):
+    if not origin_allowed(ws, st.settings.origins):
         return None, f"foreign origin {ws.headers.get('origin')!r}"
     token, _ = presented_token(ws.headers, ws.cookies)
     if token is None:

@@ -237,7 +237,7 @@ def _first_admin(db: Database, settings: Settings) -> str:
 
     admin, password = ensure_first_admin(db)
     if password is not None:
-        where = settings.public_origin or f"http://{settings.host}:{settings.port}"
+        where = settings.public_origin or settings.origins[0]
         print(f"\ngaitdash: first start: created the administrator account\n"
               f"    user name: {admin.username}\n    password:  {password}\n"
               f"  Sign in at {where}/ — the password is shown only this once; change it with\n"

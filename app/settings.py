@@ -54,8 +54,10 @@ class Settings:
             their files (in each series worker, and in the server for the 3D view and the
             exports).
         public_origin: the origin browsers see (``https://gait.example.org``) when the server
-            sits behind a TLS proxy; WebSockets from any other Origin are refused. Empty: the
-            request's own ``Host`` is the only origin accepted.
+            sits behind a TLS proxy; requests and WebSockets from any other Origin are
+            refused. Empty: the bind address (and, on loopback, ``localhost`` / ``127.0.0.1``)
+            is the origin accepted — never the request's own ``Host`` (``app.origins``); a
+            wildcard bind then refuses to start.
         upload_rate, upload_concurrent: per principal, at most COUNT uploads per SECONDS
             (``"60/600"``) and this many at once; more answer 429 with ``Retry-After``.
         filter_form: the stage-1 filter analyses use: ``"extended"`` (the paper's double
@@ -128,13 +130,22 @@ class Settings:
         if self.series_cache_mib < 0 or self.analysis_cache_mib < 0:
             raise ValueError("series_cache_mib and analysis_cache_mib must be ≥ 0")
         from app.forwarded import parse_networks
+        from app.origins import allowed_origins
 
         object.__setattr__(self, "_proxies", parse_networks(self.trusted_proxies))
+        object.__setattr__(self, "_origins", allowed_origins(self.host, self.port,
+                                                             self.public_origin))
 
     @property
     def proxies(self) -> Any:
         """:attr:`trusted_proxies` parsed (``app.forwarded.Networks``)."""
         return self._proxies  # type: ignore[attr-defined]
+
+    @property
+    def origins(self) -> tuple[str, ...]:
+        """The origins a browser's changes may come from (``app.origins``): the public
+        origin, else the bind address and its loopback equivalents; the canonical first."""
+        return self._origins  # type: ignore[attr-defined]
 
     def filter_settings(self) -> Any:
         """The ``fusion.FilterSettings`` of :attr:`filter_form`."""

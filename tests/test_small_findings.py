@@ -226,3 +226,78 @@ def test_concurrent_viewer_opens_stay_within_the_cap(world: World) -> None:
         for vid in made:
             assert c.delete(f"/api/viewers/{vid}").status_code == 204
     assert _listening_ports(pid) - own_port == before
+
+
+FORGED = "evil.example:8000"  # what a rebinding page or a careless proxy puts in Host
+
+
+def _ws_handshake(srv: ServerProcess, path: str, host: str, origin: str) -> int:
+    """The HTTP status of a WebSocket handshake sent byte for byte (a client library would
+    write its own Host)."""
+    import base64
+    import socket
+
+    key = base64.b64encode(os.urandom(16)).decode()
+    request = (f"GET {path} HTTP/1.1\r\nHost: {host}\r\nOrigin: {origin}\r\n"
+               "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+               f"Authorization: {srv.headers['Authorization']}\r\n\r\n")
+    with socket.create_connection(("127.0.0.1", srv.port), timeout=30) as s:
+        s.sendall(request.encode())
+        status = s.makefile("rb").readline().decode()
+    return int(status.split()[1])
+
+
+def test_the_allowed_origin_is_not_taken_from_the_host_header(world: World) -> None:
+    """The Origin check compared the Origin with ``scheme://<Host header>``, so a request
+    naming another host in both (DNS rebinding, a proxy passing any Host) was taken for this
+    site's own page. Now the allowed origins come from the bind address (or the public
+    origin). Tried with Host and Origin both forged: the cookie sign-in, a cookie-borne
+    change with its CSRF token, a WebSocket handshake, a review link's URL; and, as the
+    control, the loopback equivalents ``localhost`` and ``127.0.0.1`` of this bind."""
+    srv = world.srv
+    forged = {"Host": FORGED, "Origin": f"http://{FORGED}"}
+    creds = {"username": srv.username, "password": srv.password}
+    login = httpx.post(f"{srv.url}/api/auth/login", json=creds, headers=forged, timeout=30)
+    assert login.status_code == 403, login.text
+    assert login.json()["error"]["code"] == "foreign_origin"
+    assert "set-cookie" not in login.headers
+    for name in ("127.0.0.1", "localhost"):
+        own = f"{name}:{srv.port}"
+        ok = httpx.post(f"{srv.url}/api/auth/login", json=creds, timeout=30,
+                        headers={"Host": own, "Origin": f"http://{own}"})
+        assert ok.status_code == 200, (name, ok.text)
+    csrf = ok.json()["csrf"]
+    markers = f"/api/sessions/{world.session}/markers"
+    with httpx.Client(base_url=srv.url, timeout=30, cookies=ok.cookies) as page:
+        refused = page.post(markers, json={"t_s": 1.0}, headers={**forged, "X-CSRF-Token": csrf})
+        assert refused.status_code == 403, refused.text
+        assert refused.json()["error"]["code"] == "foreign_origin"
+        made = page.post(markers, json={"t_s": 1.0, "label": "origin"},
+                         headers={"X-CSRF-Token": csrf, "Origin": f"http://localhost:{srv.port}"})
+        assert made.status_code == 201, made.text
+    with srv.client() as c:
+        mark = next(m for m in made.json()["events"] if m.get("label") == "origin")
+        assert c.delete(f"{markers}/{mark['id']}").status_code == 200
+        link = c.post(f"/api/sessions/{world.session}/links", json={"expires_in_hours": 1},
+                      headers={"Host": FORGED})
+        assert link.status_code == 201, link.text
+        assert link.json()["url"].startswith(f"http://127.0.0.1:{srv.port}/"), link.json()
+        assert c.delete(f"/api/links/{link.json()['id']}").status_code in (200, 204)
+    assert _ws_handshake(srv, "/api/live/ws", FORGED, f"http://{FORGED}") == 403
+    assert _ws_handshake(srv, "/api/live/ws", f"localhost:{srv.port}",
+                         f"http://localhost:{srv.port}") == 101
+
+
+def test_the_allowed_origins_of_a_bind() -> None:
+    from app.origins import allowed_origins
+    from app.settings import Settings
+
+    assert allowed_origins("127.0.0.1", 8000) == ("http://127.0.0.1:8000",
+                                                  "http://localhost:8000")
+    assert allowed_origins("::1", 80) == ("http://[::1]", "http://localhost")
+    assert allowed_origins("10.0.0.5", 8000) == ("http://10.0.0.5:8000",)
+    assert allowed_origins("0.0.0.0", 8000, "https://Gait.Example.org/") == (
+        "https://gait.example.org",)
+    with pytest.raises(ValueError, match="GAITDASH_PUBLIC_ORIGIN"):
+        Settings(data_dir=Path("/nonexistent"), host="0.0.0.0", allow_remote=True)

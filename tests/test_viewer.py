@@ -263,6 +263,12 @@ def _camera_message() -> bytes:
     return bytes(msgspec.msgpack.encode(msg.as_serializable_dict()))
 
 
+def settings_origin(client: Any) -> str:
+    """The origin the in-process app accepts (its bind address: never the client's Host,
+    which is ``testserver`` here)."""
+    return str(client.app.state.gaitdash.settings.origins[0])
+
+
 def test_a_share_request_never_reaches_viser(app_client: Any) -> None:
     from viser import _messages
 
@@ -277,7 +283,7 @@ def test_a_share_request_never_reaches_viser(app_client: Any) -> None:
                                lambda *_: reached.append("disconnect"))
     viewer.server.on_client_connect(lambda _client: connected.set())
     with client.websocket_connect(v["url"].rstrip("/"), subprotocols=[VISER_PROTOCOL],
-                                  headers={"origin": "http://testserver"}) as ws:
+                                  headers={"origin": settings_origin(client)}) as ws:
         ws.send_bytes(msgspec.msgpack.encode({"type": "ShareUrlRequest"}))
         ws.send_bytes(msgspec.msgpack.encode({"type": "ShareUrlDisconnect"}))
         ws.send_bytes(b"\xc1 not msgpack")  # dropped, the pipe stays up

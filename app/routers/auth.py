@@ -120,7 +120,7 @@ def _authenticate(st: AppState, request: Request, body: LoginIn, via: str) -> ac
 
 
 def _check_origin(request: Request, st: AppState) -> None:
-    if not request_origin_allowed(request, st.settings.public_origin):
+    if not request_origin_allowed(request, st.settings.origins):
         raise ApiError(403, "foreign_origin", "refused: the sign-in comes from another site")
 
 

@@ -60,7 +60,11 @@ def _link_out(info: credentials.CredentialInfo, url: str | None = None) -> LinkO
 
 
 def _origin(request: Request, st: AppState) -> str:
-    return st.settings.public_origin or f"{request.url.scheme}://{request.headers['host']}"
+    """The origin a review link names: the one the owner's page uses if it is one of this
+    server's (``localhost`` or ``127.0.0.1``), else the canonical one — never a ``Host``
+    header's word alone (a forged one would send the reviewer elsewhere)."""
+    asked = f"{request.url.scheme}://{request.headers.get('host', '')}".lower()
+    return asked if asked in st.settings.origins else st.settings.origins[0]
 
 
 @router.post("/api/sessions/{session_id}/links", status_code=201, responses=ERRORS)
