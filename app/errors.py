@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-__all__ = ["ApiError", "ErrorBody", "install_error_handlers"]
+__all__ = ["ApiError", "ErrorBody", "install_error_handlers", "reason_of"]
 
 
 class ErrorDetail(BaseModel):
@@ -31,6 +31,14 @@ class ApiError(Exception):
                  detail: dict[str, Any] | None = None) -> None:
         super().__init__(message)
         self.status, self.code, self.message, self.detail = status, code, message, detail
+
+
+def reason_of(e: BaseException) -> str:
+    """An exception as the reason in a message: a ``KeyError`` says what is missing (its own
+    ``str`` is the bare quoted key, ``'created'``), anything else its message."""
+    if isinstance(e, KeyError) and e.args:
+        return f"missing {e.args[0]!r}"
+    return str(e)
 
 
 def _body(code: str, message: str, detail: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from sqlalchemy import select
 
 from app.analysis_store import analysis_summary, analysis_to_npz
 from app.db import Database
+from app.errors import reason_of
 from app.models import Analysis, Artifact, Job, Session, utcnow
 from app.storage import ArtifactStore
 from fusion import CalibrationRecord, FilterSettings, analyse_recording
@@ -48,8 +49,8 @@ def usable_calibrations(records: dict[str, Any]) -> tuple[dict[str, CalibrationR
         try:
             usable[module] = CalibrationRecord.from_dict(d)
         except (KeyError, TypeError, ValueError) as e:
-            refused.append(f"{module}: its stored calibration was left out ({e}); the module "
-                           "was analysed uncalibrated")
+            refused.append(f"{module}: its stored calibration was left out ({reason_of(e)}); "
+                           "the module was analysed uncalibrated")
     return usable, refused
 
 

@@ -39,7 +39,7 @@ def resolve_port(requested: str | None, settings: Settings) -> str:
                        f"({listed}), or start the server with --serial-port or --emulator",
                        {"allowed": sorted(names)})
     if requested not in names:
-        raise ApiError(400, "bad_port", f"{requested!r} is not a serial port this server may "
+        raise ApiError(400, "bad_port", f"port {requested!r} is not a serial port this server may "
                        f"open; allowed: {listed} (the suit's adapters, running emulators and "
                        "the configured port)", {"allowed": sorted(names)})
     return requested

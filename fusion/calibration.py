@@ -512,8 +512,8 @@ class CalibrationRecord:
         database) a record :func:`plausibility_problems` objects to is a ``ValueError`` naming
         every problem — a nonsense record stored once would fail every later analysis."""
         if plausible and (problems := plausibility_problems(d)):
-            raise ValueError(f"implausible calibration of {d.get('module', '?')}: "
-                             + "; ".join(problems))
+            of = f" of {d['module']}" if isinstance(d.get("module"), str) else ""
+            raise ValueError(f"implausible calibration{of}: " + "; ".join(problems))
         return cls(
             module=str(d["module"]),
             created=str(d["created"]),

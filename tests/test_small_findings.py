@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import io
 import os
+import re
 import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -29,7 +30,9 @@ class World:
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
-    srv = ServerProcess(tmp_path_factory.mktemp("small") / "data").start()
+    # the refusal tests below upload more than the default 60 files per 10 minutes
+    srv = ServerProcess(tmp_path_factory.mktemp("small") / "data",
+                        env={"GAITDASH_UPLOAD_RATE": "1000/600"}).start()
     try:
         with srv.client() as c:
             up = c.post("/api/sessions", files=[("file", ("w.cap",
@@ -301,3 +304,87 @@ def test_the_allowed_origins_of_a_bind() -> None:
         "https://gait.example.org",)
     with pytest.raises(ValueError, match="GAITDASH_PUBLIC_ORIGIN"):
         Settings(data_dir=Path("/nonexistent"), host="0.0.0.0", allow_remote=True)
+
+
+def _stray(text: str) -> str | None:
+    """What is wrong with the start of an error text, if anything: a leading quote or
+    placeholder (``'/etc/passwd' is not …``, ``<text>: …``), a prefix said twice
+    (``mapping: mapping: …``), a ``"…": `` prefix, a bare quoted key as the whole reason
+    (a ``KeyError``'s own text), a ``?`` standing for a name."""
+    if text[:1] in "'\"`<":
+        return "starts with a quote or placeholder"
+    if re.match(r'^"[^"]*": ', text):
+        return 'a "…": prefix'
+    if re.match(r"^([^:]{1,60}): \1: ", text):
+        return "a prefix said twice"
+    if "<text>" in text:
+        return "a <text> placeholder"
+    if re.search(r": '[^' ]*'$", text):
+        return "a bare quoted key as the reason"
+    if re.search(r"\s\?:", text):
+        return "a ? for a name"
+    return None
+
+
+def _texts(value: object, where: str = "") -> Iterator[tuple[str, str]]:
+    if isinstance(value, str):
+        yield where, value
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            if k not in ("code", "column", "errors"):  # ids, a cell's own name, echoed input
+                yield from _texts(v, f"{where}.{k}")
+    elif isinstance(value, list):
+        for k, v in enumerate(value):
+            yield from _texts(v, f"{where}[{k}]")
+
+
+def test_error_messages_start_with_what_is_wrong(world: World) -> None:
+    """Error messages began with a stray prefix: ``mapping: mapping: …`` (the importer's
+    reason already said "mapping: "), ``'/etc/passwd' is not a serial port …``, "not a
+    calibration record: 'created'" (a KeyError's text), "implausible calibration of ?", and a
+    file-less import error read ``<text>: …``. Tried: a bad file per importer, a bad
+    mapping (as a field and as an Xsens target), a sidecar missing a key, a bad port, two
+    bad calibrations; every text of each answer (message and detail) is walked."""
+    import json
+
+    from app.importers import ImportFormatError
+
+    assert str(ImportFormatError("no data")) == "no data"
+    assert str(ImportFormatError("bad cell", line=3)) == "line 3: bad cell"
+    xs = ("// Update Rate: 100.0Hz\nPacketCounter\tAcc_X\tAcc_Y\tAcc_Z\n"
+          + "".join(f"{k:05d}\t0.1\t0.2\t9.8\n" for k in range(300))).encode()
+    cap = synthetic_capture(0)
+    uploads: list[tuple[list[tuple[str, bytes]], dict[str, str]]] = [
+        ([("walk.csv", b"time_s,M1_gyr_x_rad_s\n0.0,abc\n")], {}),
+        ([("notes.dat", b"hello, world\n")], {}),
+        ([("x.gaitdash.zip", b"PK\x03\x04" + bytes(40))], {}),
+        ([("w.cap", cap), ("w.cap.json", b'{"format_version": 1}')], {}),
+        ([("w.cap", cap)], {"mapping": json.dumps({"00B40001": "left_elbow"})}),
+        ([("w.cap", cap)], {"mapping": "{not json"}),
+        ([("S_00B40005.txt", xs)], {"format": "xsens",
+                                    "mapping": json.dumps({"00B40005": "elbow"})}),
+        ([("S_00B40005.txt", xs), ("S_00B40006.txt", xs)],
+         {"format": "xsens", "mapping": json.dumps({"00B40005": "pelvis",
+                                                    "00B40006": "pelvis"})}),
+    ]
+    answers = []
+    with world.srv.client() as c:
+        before = {s["id"] for s in c.get("/api/sessions").json()}
+        for files, fields in uploads:
+            answers.append(c.post("/api/sessions", data=fields, files=[
+                ("file", (n, io.BytesIO(b))) for n, b in files]))
+        assert {s["id"] for s in c.get("/api/sessions").json()} == before
+        answers.append(c.post("/api/live/connect", json={"port": "/etc/passwd"}))
+        answers.append(c.put("/api/modules/M1/calibration", json={
+            "module": "M1", "hard_iron": [0, 0, 0], "soft_iron": [[1, 0, 0], [0, 1, 0],
+                                                                  [0, 0, 1]],
+            "field_norm": 50, "dip_deg": 60}))  # no "created"
+        answers.append(c.put("/api/modules/M1/calibration", json={"hard_iron": 1e9}))
+    found = []
+    for r in answers:
+        assert 400 <= r.status_code < 500, r.text
+        for where, text in _texts(r.json()):
+            why = _stray(text)
+            if why:
+                found.append(f"{r.request.url.path} {where}: {why}: {text[:90]!r}")
+    assert not found, "\n".join(found)

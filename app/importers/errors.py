@@ -35,16 +35,18 @@ class ImportFormatError(ValueError):
         self.column = column
         self.column_number = column_number
         self.reason = message
-        where = self.path or "<text>"
+        # where, then why; no placeholder for a file the caller did not name (a "<text>: "
+        # prefix reads as part of the reason)
+        where = [self.path] if self.path else []
         if line is not None:
-            where += f", line {line}"
+            where.append(f"line {line}")
         if column_number is not None and column is not None:
-            where += f", column {column_number} ({column!r})"
+            where.append(f"column {column_number} ({column!r})")
         elif column is not None:
-            where += f", column {column!r}"
+            where.append(f"column {column!r}")
         elif column_number is not None:
-            where += f", column {column_number}"
-        super().__init__(f"{where}: {message}")
+            where.append(f"column {column_number}")
+        super().__init__(f"{', '.join(where)}: {message}" if where else message)
 
     @property
     def file(self) -> str | None:
@@ -58,7 +60,7 @@ class ImportFormatError(ValueError):
 
     def __reduce__(self) -> tuple[Any, ...]:
         # uploads are imported in a process pool: rebuilt from the parts, not from the
-        # formatted message (which would be prefixed a second time, "<text>: file: …")
+        # formatted message (which would be prefixed a second time, "file: file: …")
         return (_rebuild, (type(self), self.reason, self.path, self.line, self.column,
                            self.column_number))
 

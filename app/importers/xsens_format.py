@@ -104,13 +104,13 @@ def check_mapping(mapping: Mapping[str, str], *, label: str = "<mapping>"
     for dev, target in mapping.items():
         device = _norm_device(dev)
         if not device:
-            raise MappingError("mapping: an empty device id", path=label)
+            raise MappingError("an empty device id", path=label)
         if target.strip().lower() == IGNORE:
             out[device] = None
             continue
         seg = resolve_segment(target)
         if seg is None:
-            raise MappingError(f"mapping: {device} → {target!r} is not a segment, module id or "
+            raise MappingError(f"{device} → {target!r} is not a segment, module id or "
                                f"OpenSim frame name ({', '.join(SEGMENTS)}, or {IGNORE!r} to "
                                "leave the sensor out)", path=label)
         out[device] = seg

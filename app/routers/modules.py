@@ -16,7 +16,7 @@ from sqlalchemy import select
 
 from app import audit
 from app.auth import Clinician
-from app.errors import ApiError
+from app.errors import ApiError, reason_of
 from app.main import AppState, state_of
 from app.models import Module, utcnow
 from app.times import UtcTime
@@ -56,7 +56,8 @@ def put_calibration(module_code: str, record: dict[str, Any], request: Request, 
     try:
         parsed = CalibrationRecord.from_dict(record)
     except (KeyError, TypeError, ValueError) as e:
-        raise ApiError(422, "bad_calibration", f"not a calibration record: {e}") from e
+        raise ApiError(422, "bad_calibration", f"not a calibration record: {reason_of(e)}"
+                       ) from e
     if parsed.module != module_code:
         raise ApiError(422, "bad_calibration", f"the record is for {parsed.module}, "
                        f"not {module_code}")
