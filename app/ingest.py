@@ -152,15 +152,27 @@ def import_error_detail(e: ImportFormatError) -> dict[str, Any]:
 
 def run_import(paths: list[str], names: list[str], fmt: str, options: dict[str, Any],
                mapping: dict[str, str] | None) -> Any:
-    """Import uploaded files (runs in the import process pool: arguments are plain data)."""
+    """Import uploaded files (runs in the import process pool: arguments are plain data) —
+    and refuse a recording the analysis can make nothing of (:mod:`app.importers.viability`:
+    too short, timestamps not seconds), so it never becomes a session bound to fail."""
     from app.importers.registry import import_file, import_files, import_xsens_files
+    from app.importers.viability import check_analysable
 
     ps = [Path(p) for p in paths]
     if fmt == "xsens":
-        return import_xsens_files(ps, names, mapping, options=options)
-    if mapping:
-        options = {**options, "mapping": mapping}
-    if len(ps) > 1:  # a capture with its sidecar, or an Xsens set
-        return import_files(ps, names, fmt=None if fmt == "auto" else fmt, options=options)
-    return import_file(ps[0], filename=names[0], fmt=None if fmt == "auto" else fmt,
-                       options=options)
+        result = import_xsens_files(ps, names, mapping, options=options)
+    else:
+        if mapping:
+            options = {**options, "mapping": mapping}
+        if len(ps) > 1:  # a capture with its sidecar, or an Xsens set
+            result = import_files(ps, names, fmt=None if fmt == "auto" else fmt,
+                                  options=options)
+        else:
+            result = import_file(ps[0], filename=names[0],
+                                 fmt=None if fmt == "auto" else fmt, options=options)
+    sensors = result.report.get("sensors") if result.format == "xsens" else None
+    files = {seg: str(v["file"]) for seg, v in (sensors or {}).items()
+             if isinstance(v, dict) and v.get("file")}  # each Xsens module's own file
+    check_analysable(result.recording, str(result.report.get("file") or ", ".join(names)),
+                     files)
+    return result

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -388,3 +389,80 @@ def test_error_messages_start_with_what_is_wrong(world: World) -> None:
             if why:
                 found.append(f"{r.request.url.path} {where}: {why}: {text[:90]!r}")
     assert not found, "\n".join(found)
+
+
+def _csv_at(times: list[float] | None = None, n: int = 200) -> bytes:
+    """The corpus' two-module CSV (200 Hz synthetic walk), its first ``n`` rows, optionally
+    with other timestamps."""
+    from test_bad_files import csv, lines, table
+
+    t = table(n)
+    rows = lines(t)
+    if times is not None:  # written in full: the corpus writes six decimals
+        rows = [",".join([repr(float(x)), *r.split(",")[1:]])
+                for x, r in zip(times, rows, strict=True)]
+    return csv(rows=rows)
+
+
+def _short_capture(data_frames: int) -> bytes:
+    from test_bad_files import frames
+
+    from hardware.frames import DataFrame
+    from hardware.protocol import encode_frame
+
+    fs = frames()
+    last = [k for k, f in enumerate(fs) if isinstance(f, DataFrame)][data_frames - 1]
+    return b"".join(encode_frame(f) for f in fs[:last + 1])
+
+
+def _stored_files(data_dir: Path) -> set[Path]:
+    return {p for p in (data_dir / "artifacts").rglob("*") if p.is_file()} | \
+        {p for p in (data_dir / "tmp").rglob("*") if p.is_file()}
+
+
+@pytest.mark.parametrize(("name", "make", "fields", "why"), [
+    ("two.csv", lambda: _csv_at(n=2), {}, "2 samples cover 0.01 s; the analysis needs at "
+     "least 1 s"),
+    ("almost.csv", lambda: _csv_at(n=199), {}, "199 samples cover 0.995 s"),
+    ("huge.csv", lambda: _csv_at([1e300 * (k + 1) for k in range(400)], 400), {},
+     "timestamps reach 4e+302 s, beyond any clock"),
+    ("last.csv", lambda: _csv_at([k * 0.005 for k in range(399)] + [1e300], 400), {},
+     "timestamps reach 1e+300 s"),
+    ("ms.csv", lambda: _csv_at([k * 5.0 for k in range(400)], 400), {},
+     "5 s apart (0.2 Hz), outside the 10–10000 Hz of any IMU recording: are the times in "
+     "milliseconds?"),
+    ("two.cap", lambda: _short_capture(2), {}, "2 samples cover 0.05 s"),
+    ("S_00B40007.txt", lambda: (
+        "// Update Rate: 100.0Hz\nPacketCounter\tAcc_X\tAcc_Y\tAcc_Z\tQuat_q0\tQuat_q1\t"
+        "Quat_q2\tQuat_q3\n" + "".join(f"{k:05d}\t0.1\t0.2\t9.8\t1\t0\t0\t0\n"
+                                       for k in range(5))).encode(),
+     {"format": "xsens", "mapping": '{"00B40007": "pelvis"}'}, "5 samples cover 0.05 s"),
+])
+def test_an_upload_that_can_only_fail_is_refused(world: World, name: str, make: Any,
+                                                 fields: dict[str, str], why: str) -> None:
+    """Uploads the analysis could only fail on or make nothing of — two samples, timestamps
+    near 1e300 — were accepted (202) and left a session that failed or showed nothing. Now
+    422 ``bad_file`` naming the file, the module and why, and nothing stored: no session, no
+    file. Tried per format (CSV, capture, Xsens): too few samples for the 1 s the analysis
+    aligns on (199 rows at 200 Hz included), timestamps near 1e300 (all, or one), a time
+    column in milliseconds."""
+    with world.srv.client() as c:
+        before = {s["id"] for s in c.get("/api/sessions").json()}
+        files = _stored_files(world.srv.data_dir)
+        r = c.post("/api/sessions", data=fields, files=[("file", (name, io.BytesIO(make())))])
+        assert r.status_code == 422, r.text
+        err = r.json()["error"]
+        assert err["code"] == "bad_file"
+        assert err["message"].startswith(f"{name}: M1 (pelvis): ") and why in err["message"], err
+        assert err["detail"]["file"] == name
+        assert {s["id"] for s in c.get("/api/sessions").json()} == before
+    assert _stored_files(world.srv.data_dir) == files
+
+
+def test_one_second_of_samples_is_enough(world: World) -> None:
+    """The bound's other side: 200 rows at 200 Hz (1 s) are an upload like any other."""
+    with world.srv.client() as c:
+        r = c.post("/api/sessions", files=[("file", ("second.csv", io.BytesIO(_csv_at())))])
+        assert r.status_code == 202, r.text
+        assert wait_ready(c, r.json()["id"])["state"] == "ready"
+        assert c.delete(f"/api/sessions/{r.json()['id']}").status_code == 204

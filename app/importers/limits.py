@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Final
 
+from fusion.rest import DEFAULT_MIN_DURATION_S
+
 #: Largest file any importer reads (bytes). A ten-minute seven-module CSV is ≈ 100 MB, a
 #: ten-minute RAW device recording ≈ 24 MB.
 MAX_FILE_BYTES: Final = 1 << 30
@@ -16,6 +18,19 @@ MAX_FILE_BYTES: Final = 1 << 30
 MAX_CSV_ROWS: Final = 1_440_000
 #: Fewest data rows of a CSV (a time axis needs two samples to have a rate).
 MIN_CSV_ROWS: Final = 2
+#: Shortest recording (s, each sample counted with its interval) any module may hold: the
+#: shortest rest the analysis aligns the segments on (``fusion.rest``). A shorter one can
+#: yield no segment orientation, joint angle or 3D view, whatever it holds.
+MIN_RECORDING_S: Final = DEFAULT_MIN_DURATION_S
+#: Sample rates (Hz, from the median interval between timestamps) an import accepts. Below
+#: 10 Hz the 0.3 s rest windows hold fewer than three samples and a stride fewer than
+#: eleven; above 10 kHz no IMU samples (the MPU-6050's gyro tops out at 8 kHz). Outside is a
+#: time column that is not in seconds (milliseconds, microseconds, sample numbers).
+MIN_RATE_HZ: Final = 10.0
+MAX_RATE_HZ: Final = 10_000.0
+#: Largest timestamp (s, either sign): 1e10 s is 317 years — beyond, no clock, and a float64
+#: cannot keep a millisecond interval apart from its neighbours much further out.
+MAX_ABS_TIME_S: Final = 1e10
 #: Most modules in one recording: the suit's seven (M1 … M7).
 MAX_MODULES: Final = 7
 #: Longest run of missing samples (s) tolerated in a required channel (gyro, accelerometer);
