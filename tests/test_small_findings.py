@@ -218,7 +218,7 @@ def test_concurrent_viewer_opens_stay_within_the_cap(world: World) -> None:
         async def reach(vid: str) -> None:  # as the page does: its scene's WebSocket
             async with websockets.connect(
                     f"{world.srv.ws_url}/viser/{vid}", origin=world.srv.url,  # type: ignore[arg-type]
-                    subprotocols=[VISER_PROTOCOL],  # type: ignore[list-item]
+                    subprotocols=[VISER_PROTOCOL],
                     additional_headers=world.srv.headers) as ws:
                 await ws.recv()
 

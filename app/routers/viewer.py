@@ -78,9 +78,9 @@ async def open_session_viewer(session_id: str, request: Request, st: State,
                               who: CurrentPrincipal) -> dict[str, Any]:
     """A 3D viewer of one recorded session, for the asking principal only."""
     poses, height = await asyncio.to_thread(_recorded, st, who, session_id)
-    await asyncio.to_thread(record, st, who, "view_3d", session_id, request)
     viewer = await _open(st, who, lambda: Viewer(who.id, session_id, height_m=height,
-                                                 poses=poses, credential_id=who.credential_id))
+                                                 poses=poses, credential_id=who.credential_id),
+                         request)
     return _viewer_out(viewer)
 
 
@@ -100,20 +100,29 @@ async def open_live_viewer(request: Request, st: State, who: CurrentPrincipal
         raise ApiError(409, "not_running", "no recording is running: the 3D view follows "
                        "a recording")
     height = await asyncio.to_thread(_live_height, st, who, sid)
-    await asyncio.to_thread(record, st, who, "view_3d", sid, request, live=True)
     viewer = await _open(st, who, lambda: Viewer(who.id, sid, height_m=height, live=True,
-                                                 credential_id=who.credential_id))
+                                                 credential_id=who.credential_id), request)
     return _viewer_out(viewer)
 
 
-async def _open(st: AppState, who: Principal, factory: Callable[[], Viewer]) -> Viewer:
-    """A viewer in one of ``who``'s slots (reserved before its server starts), or 429."""
+async def _open(st: AppState, who: Principal, factory: Callable[[], Viewer],
+                request: Request) -> Viewer:
+    """A viewer in one of ``who``'s slots (reserved before its server starts), or 429; the
+    view is audited once it exists (a refused open is no view), and closed again if the
+    audit cannot be written (before any page has seen it)."""
     try:
-        return await asyncio.to_thread(st.viewers.open, factory, who.id)
+        viewer = await asyncio.to_thread(st.viewers.open, factory, who.id)
     except ViewerLimitError as e:
         raise ApiError(429, "too_many_viewers", str(e),
                        {"limit": st.viewers.per_principal,
                         "retry_after_s": e.retry_after_s}) from e
+    try:
+        await asyncio.to_thread(record, st, who, "view_3d", viewer.session_id, request,
+                                **({"live": True} if viewer.live else {}))
+    except BaseException:
+        await asyncio.to_thread(st.viewers.close, viewer.id)
+        raise
+    return viewer
 
 
 def _live_height(st: AppState, who: Principal, session_id: str) -> float | None:
