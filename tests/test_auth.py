@@ -245,22 +245,36 @@ def test_roles_reviewers_and_clinicians_cannot_manage_accounts(srv: ServerProces
 
 
 def test_guessing_is_throttled_per_user_name_and_per_address(tmp_path: Path) -> None:
-    server = ServerProcess(tmp_path / "data", env={"GAITDASH_LOGIN_FAILURES": "3/4"}).start()
+    """3 failures per name and 12 per address within the window, then 429 — the right
+    password too. The window is 15 s, so the 13 password checks of a phase fit in it however
+    busy the machine (with 4 s, 13 argon2 checks on a loaded 2-core machine outlasted it);
+    its end is waited for: the right password is tried until it is let in, and the spray
+    starts once the window has passed the name's last failure (the address still counts
+    those until then)."""
+    window_s = 15
+    server = ServerProcess(tmp_path / "data",
+                           env={"GAITDASH_LOGIN_FAILURES": f"3/{window_s}"}).start()
     try:
         assert server.password is not None
         url = f"{server.url}/api/auth/tokens"
         for _ in range(3):
             assert httpx.post(url, json={"username": "admin", "password": "guess-guess"}
                               ).status_code == 401
+        last_failure = time.monotonic()  # the server counted it before it answered
         limited = httpx.post(url, json={"username": "admin", "password": server.password})
         assert limited.status_code == 429  # the right password too: guessing is over
         assert limited.json()["error"]["code"] == "too_many_failures"
-        assert 1 <= int(limited.headers["retry-after"]) <= 4
+        assert 1 <= int(limited.headers["retry-after"]) <= window_s
         assert limited.json()["error"]["message"].startswith(
             "too many failed sign-ins: try again in ")
-        time.sleep(4.2)
-        assert httpx.post(url, json={"username": "admin", "password": server.password}
-                          ).status_code == 201
+        deadline = time.monotonic() + window_s + 60
+        while (r := httpx.post(url, json={"username": "admin", "password": server.password})
+               ).status_code == 429:  # a refusal while limited counts as no failure
+            assert time.monotonic() < deadline, "still limited long after the window"
+            time.sleep(min(1.0, float(r.headers.get("retry-after", "1"))))
+        assert r.status_code == 201, r.text
+        while time.monotonic() < last_failure + window_s + 0.5:  # the address forgets them
+            time.sleep(0.25)
         # one address spraying many names: 4 × 3 failures, then every name is refused
         for i in range(12):
             r = httpx.post(url, json={"username": f"user{i}", "password": "guess-guess"})
