@@ -52,10 +52,12 @@ log = logging.getLogger("gaitdash.audit")
 #: ``result=ok`` or ``refused`` — a refused one names the account if the name exists, else
 #: the principal is ``unknown`` (a typed name may be a password in the wrong field);
 #: ``sign_out``: a credential signed out; ``remap``: an Xsens session re-imported with a new
-#: sensor → segment mapping (``detail``: how many sensors placed and left out).
+#: sensor → segment mapping (``detail``: how many sensors placed and left out);
+#: ``live_connect`` / ``live_disconnect``: a serial port opened for a capture and closed
+#: (``port``; nothing is recorded until ``live_start``, but a port is a door to the machine).
 Action = Literal["view", "view_3d", "export", "delete", "upload", "marker", "live_start",
                  "live_stop", "calibrate", "erase", "share", "account", "sign_in", "sign_out",
-                 "remap"]
+                 "remap", "live_connect", "live_disconnect"]
 ACTIONS: tuple[str, ...] = get_args(Action)
 
 #: repeated views of one session by one principal within this many seconds are one viewing:

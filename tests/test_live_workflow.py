@@ -9,13 +9,14 @@ was the device's (the server's uptime), the link's last rates were shown after S
 
 from __future__ import annotations
 
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
-from _server import ServerProcess, wait_ready
+from _server import GAITDASH, ServerProcess, wait_ready
 
 MODULES = [f"M{i}" for i in range(1, 8)]
 
@@ -39,6 +40,7 @@ def test_connect_check_record_stop_in_that_order(tmp_path: Path) -> None:
     with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
         r = c.post("/api/live/connect", json={})
         assert r.status_code == 201, r.text
+        port = r.json()["port"]
         assert c.post("/api/live/connect", json={}).status_code == 409  # one link
         assert c.post("/api/live/marker", json={}).status_code == 409  # nothing recorded
         check = _until(lambda: c.get("/api/live/check").json(), lambda x: x.get("ready"), 60,
@@ -86,3 +88,12 @@ def test_connect_check_record_stop_in_that_order(tmp_path: Path) -> None:
         knee = np.array(joints["series"]["left_knee"]["values"]["flexion"], dtype=float)
         assert np.all(np.isfinite(knee)) and np.nanmax(knee) > 40  # joint angles, walking
         assert c.post(f"/api/sessions/{sid}/viewer").status_code == 201  # and the 3D view
+    # the log says who opened which port and when it was closed, besides the recording
+    # (once only the recording was written: a port opened and closed left no trace)
+    log = subprocess.run([str(GAITDASH), "data", "audit", "--data-dir", str(tmp_path / "data")],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    live = [line.split()[2:] for line in reversed(log.splitlines())
+            if line.split()[2].startswith("live_")]
+    assert [a[0] for a in live] == ["live_connect", "live_start", "live_stop",
+                                    "live_disconnect"], log
+    assert f"port={port}" in live[0] and live[1][1] == sid, live

@@ -75,7 +75,8 @@ class ConnectIn(ApiIn):
 
 
 @router.post("/connect", status_code=201)
-def connect_live(body: ConnectIn, st: State, who: Clinician) -> dict[str, Any]:
+def connect_live(body: ConnectIn, request: Request, st: State, who: Clinician
+                 ) -> dict[str, Any]:
     """Open the link to the suit for the pre-recording check, the guided calibration and the
     live view; nothing is stored until ``/record``. The connecting clinician owns the capture
     until it is disconnected (``/stop``)."""
@@ -86,6 +87,7 @@ def connect_live(body: ConnectIn, st: State, who: Clinician) -> dict[str, Any]:
         raise ApiError(409, "live_busy", str(e)) from e
     except (OSError, ValueError) as e:
         raise ApiError(400, "bad_port", f"cannot connect on {port}: {e}") from e
+    audit.record(st, who, "live_connect", None, request, port=port)
     return {"port": port, "connected": True}
 
 
@@ -127,6 +129,8 @@ def start_live(body: StartIn, request: Request, st: State, who: Clinician
     try:
         subject_id = _subject_id(st, who, body.subject_code)
         sid = m.start(port, body.xbee_mode or st.settings.xbee_mode, who.id, subject_id)
+        if not mine:
+            audit.record(st, who, "live_connect", None, request, port=port)
     except RuntimeError as e:
         raise ApiError(409, "live_busy", str(e)) from e
     except (OSError, ValueError) as e:
@@ -159,13 +163,16 @@ def stop_live(request: Request, st: State, who: Clinician, body: StopIn | None =
     ``keep_connected`` only the recording. ``session_id`` is the recording stopped, or null
     when the suit was only connected."""
     body = body or StopIn()
+    m = _owned(st, who)
+    port, was_connected = m.port, m.active
     try:
-        sid = _owned(st, who).stop(disconnect=not body.keep_connected,
-                                   session_id=body.session_id)
+        sid = m.stop(disconnect=not body.keep_connected, session_id=body.session_id)
     except RuntimeError as e:
         raise ApiError(409, "not_running", str(e)) from e
     if sid is not None:
         audit.record(st, who, "live_stop", sid, request)
+    if was_connected and not m.active:
+        audit.record(st, who, "live_disconnect", None, request, port=port)
     return {"session_id": sid, "connected": _manager(st).active}
 
 
