@@ -51,6 +51,11 @@ if not Path(CHROMIUM).exists():
 from playwright.sync_api import Browser, BrowserContext, Page, expect, sync_playwright  # noqa: E402
 from playwright.sync_api import Error as PlaywrightError  # noqa: E402
 
+#: an assertion on the page waits up to 30 s for its condition (Playwright's default is 5 s:
+#: a loaded 2-core machine can take longer to render a list it will render); the browser test
+#: modules all import this one, so it holds for each of them
+expect.set_options(timeout=30_000)
+
 
 def screenshot_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     where = os.environ.get("GAITDASH_SCREENSHOTS")
@@ -268,8 +273,8 @@ def test_upload_progress_reaches_100_and_a_bad_drop_says_why(page: Page, server:
                                                            ignore_case=True)
     _shot(page, shots, "upload-bad-file")
     page.goto(srv.url + "/#/")
-    page.wait_for_timeout(500)
-    expect(page.locator("#session-table tbody tr")).to_have_count(rows_before + 1)
+    expect(page.locator("#session-table tbody tr")).to_have_count(rows_before + 1,
+                                                                   timeout=30_000)
 
 
 def test_session_view_plots_have_data_and_the_3d_model_follows_the_scrubber(
@@ -393,7 +398,10 @@ def test_keyboard_plays_and_pauses(page: Page, server: Any) -> None:
     _wait_points(page, ".joint-plot", 6)
     start = float(page.locator("#scrubber").input_value())
     page.locator("body").press("Space")
-    page.wait_for_timeout(1500)
+    deadline = time.monotonic() + 60  # playing: the cursor moves (however slow the machine)
+    while float(page.locator("#scrubber").input_value()) <= start + 0.5:
+        assert time.monotonic() < deadline, "Space did not start the playback"
+        page.wait_for_timeout(100)
     page.locator("body").press("Space")
     paused = float(page.locator("#scrubber").input_value())
     page.wait_for_timeout(500)
