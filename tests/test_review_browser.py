@@ -223,10 +223,9 @@ def test_an_expired_review_link_says_so(browser: Browser, server: Any) -> None:
     with srv.client() as c:
         gone = c.post(f"/api/sessions/{demo}/links",
                       json={"expires_in_hours": 0.0003, "label": "one second"}).json()
-        short = c.post(f"/api/sessions/{demo}/links",
-                       json={"expires_in_hours": 25 / 3600, "label": "25 s"}).json()
     made = time.monotonic()
-    time.sleep(1.5)
+    while time.monotonic() < made + 0.0003 * 3600 + 0.3:  # the link's expiry, on the clock
+        time.sleep(0.1)
     with watched_page(browser) as rp:
         rp.goto(gone["url"])
         expect(rp.locator("#signin-notice")).to_contain_text(
@@ -236,14 +235,28 @@ def test_an_expired_review_link_says_so(browser: Browser, server: Any) -> None:
         expect(rp.locator("#signin-offer")).to_be_visible()
         assert _fetch(rp, f"/api/sessions/{demo}")[0] == 401
 
-    # a link that expires while its page is open: the page says so by itself
-    with watched_page(browser) as rp:
-        rp.goto(short["url"])
-        expect(rp.locator(".session-header h1")).to_contain_text("DEMO-001", timeout=20_000)
-        assert time.monotonic() - made < 25, "too slow to open before the link expired"
-        expect(rp.locator("#signin-notice")).to_contain_text(
-            "Access to this session has ended", timeout=(25 + 15) * 1000)
-        assert time.monotonic() - made < 25 + 15
+    # a link that expires while its page is open: the page says so by itself, within 15 s.
+    # The page must have opened before the expiry for that to prove anything: a machine too
+    # busy to open it in time gets a link twice as long, not a failure
+    for lifetime_s in (25, 50, 100):
+        with srv.client() as c:
+            short = c.post(f"/api/sessions/{demo}/links",
+                           json={"expires_in_hours": lifetime_s / 3600,
+                                 "label": f"{lifetime_s} s"}).json()
+        made = time.monotonic()
+        with watched_page(browser) as rp:
+            rp.goto(short["url"])
+            expect(rp.locator(".session-header h1, #signin-notice").first).to_be_visible(
+                timeout=(lifetime_s + 15) * 1000)
+            if time.monotonic() - made >= lifetime_s - 1:
+                continue  # opened too late to see it end while open
+            expect(rp.locator(".session-header h1")).to_contain_text("DEMO-001")
+            expect(rp.locator("#signin-notice")).to_contain_text(
+                "Access to this session has ended", timeout=(lifetime_s + 15) * 1000)
+            assert time.monotonic() - made < lifetime_s + 15
+            break
+    else:
+        raise AssertionError("the page never opened before its link expired (100 s)")
 
 
 def test_a_review_link_to_the_running_capture_shows_it_live(browser: Browser, server: Any,
