@@ -106,8 +106,8 @@ class Settings:
         if not _is_loopback(self.host) and not self.allow_remote:
             raise ValueError(f"refusing to listen on {self.host}: plain HTTP there would "
                              "carry passwords and patient data in clear; stay on 127.0.0.1 "
-                             "behind a TLS proxy (README), or set GAITDASH_ALLOW_REMOTE=1 "
-                             "if the network in between is yours")
+                             "behind a TLS proxy (docs/security.md), or set "
+                             "GAITDASH_ALLOW_REMOTE=1 if the network in between is yours")
         if not 0 < self.port < 65536:
             raise ValueError(f"port {self.port} out of range")
         if self.xbee_mode not in ("at", "api1", "api2"):
