@@ -26,6 +26,7 @@ import numpy as np
 from app.models import Artifact, Session, utcnow
 from app.storage import sha256_file
 from hardware.live import LiveFusion
+from hardware.protocol import UART_BYTES_PER_S
 from hardware.serial_link import SerialLink
 
 __all__ = ["JOURNAL_NAME", "CalibrationBusyError", "LiveManager", "LiveSnapshot",
@@ -519,6 +520,7 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
     """Decode a session's journal into its recording artifact; analyse (``final_state`` None)
     or just mark the session (e.g. ``"interrupted"``). False if the journal holds no data."""
     from app.importers.capture_format import import_capture
+    from app.importers.errors import NoFramesError
     from app.ingest import store_recording
 
     path = _journal(st, session_id)
@@ -527,11 +529,18 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
         recording = import_capture(path.read_bytes(), filename=path.name,
                                    sidecar=sidecar.read_bytes() if sidecar.exists() else None)
     except Exception as e:  # nothing decodable: keep the journal, say why
+        size = path.stat().st_size
+        # fewer bytes than the radio carries in a second: a Record stopped too soon (no whole
+        # frame yet, or none of the configuration frames the device sends once a second)
+        why = (f"live recording: stopped before a second of frames arrived ({size} bytes): "
+               "too short to analyse, the analysis needs at least 1 s of samples (what "
+               "arrived is kept)") if isinstance(e, NoFramesError) and \
+            size < UART_BYTES_PER_S else f"live journal: {e}"
         with st.db.session() as s:
             sess = s.get(Session, session_id)
             if sess is not None:
                 sess.state = final_state or "failed"
-                sess.error = f"live journal: {e}"
+                sess.error = why
         return False
     recording = _from_zero(recording)
     store_recording(st, session_id, recording, source="live")
@@ -548,8 +557,29 @@ def finalise_journal(st: Any, session_id: str, *, final_state: str | None) -> bo
                 sess.state = final_state
                 sess.updated_at = utcnow()
     if final_state is None:
-        st.jobs.submit(session_id)
+        too_short = _not_analysable(recording)
+        if too_short is None:
+            st.jobs.submit(session_id)
+        else:  # kept whole (journal and recording), but no analysis bound to fail is queued
+            with st.db.session() as s:
+                sess = s.get(Session, session_id)
+                if sess is not None:
+                    sess.state, sess.error = "failed", f"live recording: {too_short}"
+                    sess.updated_at = utcnow()
     return True
+
+
+def _not_analysable(recording: Any) -> str | None:
+    """Why the analysis could make nothing of a live recording (a Record pressed and stopped
+    at once: under a second), as an upload of it would be refused; None if it can."""
+    from app.importers.errors import ImportFormatError
+    from app.importers.viability import check_analysable
+
+    try:
+        check_analysable(recording, JOURNAL_NAME)
+    except ImportFormatError as e:
+        return str(e)
+    return None
 
 
 def _from_zero(recording: Any) -> Any:

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from app.importers import ImportFormatError, MappingError
+from app.importers.errors import NoFramesError
 from app.importers.registry import ImportResult, import_file, import_files
 from app.importers.session_format import export_session
 from fusion import synthetic
@@ -428,7 +429,8 @@ def test_bad_file(case: Case, tmp_path: Path) -> None:
         _run(case, tmp_path)
     err = info.value
     msg = str(err)
-    assert type(err) in (ImportFormatError, MappingError)  # a wrong mapping: the user's, 400
+    # a wrong mapping is the user's (400); too few frames to decode a file's own (422)
+    assert type(err) in (ImportFormatError, MappingError, NoFramesError)
     assert re.search(re.escape(case.match), msg), msg
     assert case.filename in msg and err.file is not None and case.filename in err.file, msg
     assert "upload-0" not in msg, msg  # never the temporary path

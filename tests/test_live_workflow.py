@@ -97,3 +97,92 @@ def test_connect_check_record_stop_in_that_order(tmp_path: Path) -> None:
     assert [a[0] for a in live] == ["live_connect", "live_start", "live_stop",
                                     "live_disconnect"], log
     assert f"port={port}" in live[0] and live[1][1] == sid, live
+
+
+def _stopped(c: httpx.Client, after_first_frame: bool) -> dict[str, Any]:
+    """A recording stopped at once (``after_first_frame``: once its frames span 0.1 s, so
+    whole frames are in the journal whatever frame the start and the stop cut)."""
+    sid = c.post("/api/live/record", json={}).json()["session_id"]
+    if after_first_frame:
+        _until(lambda: _status(c), lambda x: x["session_id"] == sid
+               and (x["time_s"] or 0.0) >= 0.1, 60, "no frame recorded")
+    assert c.post("/api/live/stop", json={"keep_connected": True}).status_code == 200
+    detail = wait_ready(c, sid)
+    assert sid in {s["id"] for s in c.get("/api/sessions").json()}  # kept, whatever came
+    if detail["state"] != "failed":
+        assert detail["timeline"]["t1"] >= 1.0, detail  # a busy machine let a second in
+    return detail
+
+
+def test_a_recording_stopped_within_its_first_second_says_it_is_too_short(
+        tmp_path: Path) -> None:
+    """Record pressed and Stop once the first frame is in: the session is kept, and instead
+    of an analysis bound to fail it says why — less than the 1 s of samples an upload needs
+    (an upload of it is refused so). A busy machine may let a second of frames in before the
+    stop: that recording is analysed as usual, and the short one is tried again."""
+    with ServerProcess(tmp_path / "data", args=["--emulator"]) as srv, srv.client() as c:
+        assert c.post("/api/live/connect", json={}).status_code == 201
+        _until(lambda: _status(c), lambda x: x["frames"] > 0, 60, "no frame arrived")
+        for _ in range(5):
+            detail = _stopped(c, after_first_frame=True)
+            if detail["state"] == "failed":
+                break
+        else:
+            raise AssertionError("five recordings stopped at once all lasted a second")
+        assert detail["error"].startswith("live recording: "), detail["error"]
+        assert "the analysis needs at least 1 s" in detail["error"], detail["error"]
+        assert detail["job"] is None, detail["job"]  # no analysis was queued
+        c.post("/api/live/stop", json={})
+
+
+def test_a_journal_without_a_whole_frame_says_so_not_that_it_is_no_capture(
+        tmp_path: Path) -> None:
+    """Stop before the first whole frame arrived: the journal holds a cut frame. It once said
+    "no ASMS frames found: not a gaitdash capture or device recording" of our own file (or,
+    with a few frames, "no configuration frame … capture at least one second after the device
+    starts streaming"); now what a clinician did, with the bytes kept."""
+    from fastapi.testclient import TestClient
+
+    from app import accounts
+    from app.db import Database, migrate
+    from app.live import JOURNAL_NAME, finalise_journal
+    from app.main import create_app
+    from app.models import Session
+    from app.settings import Settings
+    from hardware.device import default_config, device_stream
+    from hardware.protocol import encode_frame
+
+    (tmp_path / "data").mkdir()
+    settings = Settings(data_dir=tmp_path / "data", seed_demo=False)
+    migrate(settings.database_url)
+    db = Database(settings.database_url)
+    owner = accounts.add_user(db, "clin", accounts.generate_password())
+    db.dispose()
+    frame = encode_frame(next(iter(device_stream(synthetic_recording(), default_config("at"),
+                                                 loop=False))))
+    with TestClient(create_app(settings)) as client:
+        st = client.app.state.gaitdash  # type: ignore[attr-defined]
+        with st.db.session() as s:
+            sess = Session(owner=owner.id, state="recording", source_format="live",
+                           source_filename="/dev/pts/x", import_report={"xbee_mode": "at"})
+            s.add(sess)
+            s.flush()
+            sid = str(sess.id)
+        journal = st.store.root / sid / JOURNAL_NAME
+        journal.parent.mkdir(parents=True)
+        journal.write_bytes(frame[: len(frame) // 2])  # the frame the stop cut
+        assert finalise_journal(st, sid, final_state=None) is False
+        with st.db.session() as s:
+            sess = s.get(Session, sid)
+            assert sess is not None and sess.state == "failed"
+            half = len(frame) // 2
+            assert sess.error == (f"live recording: stopped before a second of frames arrived "
+                                  f"({half} bytes): too short to analyse, the analysis needs "
+                                  "at least 1 s of samples (what arrived is kept)")
+        assert journal.read_bytes() == frame[: len(frame) // 2]
+
+
+def synthetic_recording() -> Any:
+    from fusion import synthetic
+
+    return synthetic.walk(seed=0, profile="clean").recording

@@ -207,7 +207,7 @@ def test_revoking_a_live_link_cuts_its_stream_and_3d_view_at_once(shared: Shared
     assert all(f.get("session_id") == sid and "withheld" not in f for f in out["frames"])
     (live_code, live_s), (viewer_code, viewer_s) = out["live_closed"], out["viewer_closed"]
     assert live_code == REVOKED and viewer_code == REVOKED
-    assert live_s < 1.5 and viewer_s < 1.5, (live_s, viewer_s)
+    assert live_s < 2.0 and viewer_s < 2.0, (live_s, viewer_s)  # the promise: within 2 s
     with srv.client(token) as r:
         gone = r.get(out["viewer"]["url"])
         assert gone.status_code == 401

@@ -32,7 +32,7 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any, Final
 
-from app.importers.errors import ImportFormatError, to_jsonable
+from app.importers.errors import ImportFormatError, NoFramesError, to_jsonable
 from app.importers.limits import CAPTURE_DETECT_BYTES, MAX_GARBAGE_FRACTION
 from fusion.recording import Recording
 from hardware import units
@@ -210,7 +210,7 @@ def import_capture(data: bytes, *, filename: str = "<capture>", xbee_mode: str |
     if stats.frames_ok == 0:
         tried = ("; frames per mode tried: " + ", ".join(
             f"{_MODE_NAMES[m]} {n}" for m, n in scores.items())) if scores else ""
-        raise ImportFormatError(f"no ASMS frames found: not a gaitdash capture or device "
+        raise NoFramesError(f"no ASMS frames found: not a gaitdash capture or device "
                                 f"recording ({len(data)} bytes {how}: {_stats_text(stats)}"
                                 f"{tried})", path=path)
     garbage = stats.bytes_skipped / len(data)
@@ -240,10 +240,10 @@ def import_capture(data: bytes, *, filename: str = "<capture>", xbee_mode: str |
     n_data = _n_data(frames)
     n_config = len(frames) - n_data
     if n_data == 0:
-        raise ImportFormatError(f"no data frames: only {n_config} configuration frame(s) "
+        raise NoFramesError(f"no data frames: only {n_config} configuration frame(s) "
                                 f"({how})", path=path)
     if n_config == 0:
-        raise ImportFormatError(f"no configuration frame: the units of the data are unknown "
+        raise NoFramesError(f"no configuration frame: the units of the data are unknown "
                                 f"({n_data} data frames, {how}); capture at least one second "
                                 "after the device starts streaming", path=path)
     types = {f.frame_type for f in frames if isinstance(f, DataFrame)}

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ImportFormatError", "MappingError", "to_jsonable"]
+__all__ = ["ImportFormatError", "MappingError", "NoFramesError", "to_jsonable"]
 
 
 class ImportFormatError(ValueError):
@@ -77,6 +77,12 @@ class ImportFormatError(ValueError):
 class MappingError(ImportFormatError):
     """The sensor → segment mapping is wrong (an unknown segment, two sensors on one segment,
     no sensor left): the user's choice, not the file, so the server answers 400, not 422."""
+
+
+class NoFramesError(ImportFormatError):
+    """A capture holds too few frames to decode: no whole frame, no data frame, or no
+    configuration frame to give the data's units (the device sends one a second). For an
+    upload, not a capture (or a cut one); for a live journal, a Record stopped too soon."""
 
 
 def _rebuild(cls: type[ImportFormatError], reason: str, path: str | None, line: int | None,
