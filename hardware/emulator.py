@@ -440,6 +440,16 @@ class Emulator:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    def _unplug_link(self) -> None:
+        """Remove the stable link while unplugged, as a USB adapter's device node goes. Left
+        dangling at the old ``/dev/pts/N``, it resolved to whatever pty took that number next
+        — another emulator's on a busy machine — and the reader reopened into a stranger's
+        stream (320 kB of someone else's frames in a test)."""
+        current = self._slave_path
+        with contextlib.suppress(OSError):
+            if self.link.is_symlink() and os.readlink(self.link) == current:
+                self.link.unlink()
+
     def _cleanup(self) -> None:
         current = self.slave_path
         self._disconnect()
@@ -524,6 +534,7 @@ class Emulator:
         if self.faults.disconnect_window(t_stream) is not None:
             if self._master is not None:
                 unread = _unread(self._slave)
+                self._unplug_link()  # before the pty closes: its number is free after that
                 self._disconnect()
                 self._unplugged_at = time.monotonic()
                 with self._lock:

@@ -116,12 +116,14 @@ def test_link_follows_reconnects_and_is_removed_on_stop(tmp_path: Path) -> None:
     try:
         first = emu.slave_path
         assert first is not None and os.readlink(link) == first and os.path.exists(link)
-        # During the unplug the link dangles (the device node is gone); afterwards it resolves.
+        # During the unplug the link is gone, as a USB adapter's device node goes (left
+        # dangling at the old /dev/pts/N it resolved to the next pty of that number — another
+        # emulator's on a busy machine); afterwards it resolves again.
         deadline = time.monotonic() + 3.0
         while emu.counters().disconnects < 1 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert emu.counters().disconnects == 1
-        assert emu.slave_path is None and not os.path.exists(link)
+        assert emu.slave_path is None and not os.path.lexists(link)
         while emu.counters().connections < 2 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert emu.counters().connections == 2
