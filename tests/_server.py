@@ -233,7 +233,8 @@ def live_check_until(data_dir: Path, emulator: Any, until: Any, timeout_s: float
                     check = r.json()
                     if until(check):
                         return check
-                raise AssertionError(f"the live check never showed it: {check}")
+                raise AssertionError(f"the live check never showed it: {check}; emulator "
+                                     f"{emulator.counters()}, error {emulator.error!r}")
             finally:
                 c.post("/api/live/stop")
     finally:

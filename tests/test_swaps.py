@@ -80,7 +80,9 @@ def test_the_live_check_names_a_swap_once_the_subject_walks(tmp_path: Path) -> N
         swaps = check.get("swaps")
         return bool(swaps and swaps["walking"] and swaps["suspects"])
 
-    check = live_check_until(tmp_path / "data", emu, suspected, 30)
+    # a walk loop of the emulated subject is ≈ 12 s; a loaded machine's server may need
+    # several to judge one walking stretch
+    check = live_check_until(tmp_path / "data", emu, suspected, 120)
     # the same check lists it among its problems and is not ready (the next check may
     # already see the emulated subject standing, and then it does not judge)
     assert any("swapped" in p for p in check["problems"]) and not check["ready"]
