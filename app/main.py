@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing
+import os
 import sys
 from collections.abc import AsyncIterator
 from concurrent.futures import ProcessPoolExecutor
@@ -28,6 +29,7 @@ from app.db import Database, migrate
 from app.errors import ApiError, install_error_handlers
 from app.jobs import JobRunner
 from app.models import Session
+from app.processes import die_with_parent
 from app.security import SecurityHeaders, restrict_data_dir
 from app.settings import Settings
 from app.storage import ArtifactStore
@@ -114,7 +116,8 @@ def create_app(settings: Settings) -> FastAPI:
         st.viewers = ViewerHub(live_state=lambda: live.snapshot if live.active else None)
         st.import_pool = ProcessPoolExecutor(max_workers=1,
                                              mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=die_with_parent)
+                                             initializer=die_with_parent,
+                                             initargs=(os.getpid(),))
         if settings.extra.get("emulator"):
             from hardware.emulated_patient import PatientEmulator
 
@@ -193,18 +196,6 @@ def create_app(settings: Settings) -> FastAPI:
     app.include_router(ui.router)
     _serve_schema(app)
     return app
-
-
-def die_with_parent() -> None:
-    """In an import worker: be sent SIGTERM when the server dies, even by SIGKILL (Linux's
-    PR_SET_PDEATHSIG), so no 200 MB parser process outlives it."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-    import signal
-
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:

@@ -22,6 +22,7 @@ import asyncio
 import contextlib
 import json
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -31,6 +32,7 @@ import numpy as np
 
 from app.analysis_store import StoredAnalysis, open_npz
 from app.byte_cache import ByteLRU
+from app.processes import die_with_parent
 
 __all__ = ["SeriesBusyError", "SeriesService"]
 
@@ -59,11 +61,9 @@ class _Analyses:
 _worker: _Analyses | None = None  # in a series worker process
 
 
-def _init_worker(budget_bytes: int) -> None:
+def _init_worker(budget_bytes: int, parent_pid: int) -> None:
     global _worker
-    from app.main import die_with_parent
-
-    die_with_parent()
+    die_with_parent(parent_pid)
     _worker = _Analyses(budget_bytes)
 
 
@@ -104,7 +104,8 @@ class SeriesService:
     def _new_pool(self) -> ProcessPoolExecutor:
         pool = ProcessPoolExecutor(max_workers=self._workers,
                                    mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(self._budget,))
+                                   initializer=_init_worker,
+                                   initargs=(self._budget, os.getpid()))
         for _ in range(self._workers):  # started now, not by the first plot
             pool.submit(_ready)
         return pool
