@@ -45,6 +45,7 @@ __all__ = [
     "AgreementStats",
     "BlandAltmanPoints",
     "OrientationAgreement",
+    "TooFewPairsError",
     "align_heading",
     "bland_altman",
     "compare_angles",
@@ -55,6 +56,11 @@ __all__ = [
 
 _Z = 1.959963984540054  # the 97.5 % normal quantile Bland & Altman round to 1.96
 _MIN_PAIRS = 3
+
+
+class TooFewPairsError(ValueError):
+    """Too few valid pairs (or strides) for any statistic: the data's limit, not a misuse —
+    an analysis leaves that agreement out and says so instead of failing."""
 
 
 def wrap_deg(d: ArrayLike) -> FloatArray:
@@ -229,12 +235,12 @@ def _stride_stats(d: FloatArray, valid: np.ndarray, strides: Sequence[tuple[int,
             used |= sel
     k = len(groups)
     if k < 2:
-        raise ValueError(f"need at least 2 strides with valid pairs, got {k}")
+        raise TooFewPairsError(f"need at least 2 strides with valid pairs, got {k}")
     m = np.array([g.size for g in groups], dtype=np.float64)
     means = np.array([g.mean() for g in groups])
     n = float(m.sum())
     if n < _MIN_PAIRS:
-        raise ValueError(f"need at least {_MIN_PAIRS} valid pairs, got {int(n)}")
+        raise TooFewPairsError(f"need at least {_MIN_PAIRS} valid pairs, got {int(n)}")
     all_d = np.concatenate(groups)
     bias = float(all_d.mean())
     # Bias SE from the stride means (cluster-robust; reduces to sd(means)/√k for equal sizes).
@@ -342,7 +348,7 @@ def bland_altman(
     valid = np.isfinite(d)
     n = int(valid.sum())
     if n < _MIN_PAIRS:
-        raise ValueError(f"need at least {_MIN_PAIRS} valid (non-NaN) pairs, got {n}")
+        raise TooFewPairsError(f"need at least {_MIN_PAIRS} valid (non-NaN) pairs, got {n}")
 
     if strides is not None:
         st, used = _stride_stats(d, valid, strides)

@@ -19,6 +19,7 @@ from fusion.agreement import (
     AgreementStats,
     BlandAltmanPoints,
     OrientationAgreement,
+    TooFewPairsError,
     bland_altman,
     compare_orientations,
 )
@@ -302,9 +303,15 @@ def analyse_recording(recording: Recording, settings: FilterSettings | None = No
                 rate_hz)
             for knee, hh in headings.items():
                 deviation[knee.replace("knee", "shank")] = hinge_heading_deviation_deg(hh)
-    ref_agr = {seg: replace(compare_orientations(ours_cmp[seg], refs_cmp[seg], strides=strides),
-                            heading_offset_deg=offset)
-               for seg, offset in offsets.items()}
+    ref_agr = {}
+    for seg, offset in offsets.items():
+        try:
+            ref_agr[seg] = replace(compare_orientations(ours_cmp[seg], refs_cmp[seg],
+                                                        strides=strides),
+                                   heading_offset_deg=offset)
+        except TooFewPairsError as e:  # a reference with (almost) no valid sample
+            notes.append(f"{segment_label(recording, seg)}: no agreement with the reference "
+                         f"({e})")
     return Analysis(
         time_s=first.time_s,
         settings=settings,
@@ -400,7 +407,10 @@ def _joint_agreement(angles: Mapping[str, FloatArray], ref_angles: Mapping[str, 
         for i, name in enumerate(JOINT_ANGLE_NAMES[j.kind]):
             if np.count_nonzero(np.isfinite(est[:, i]) & np.isfinite(ref[:, i])) < 3:
                 continue  # withheld (a functional calibration's adduction, a blind span)
-            st, pts = bland_altman(est[:, i], ref[:, i], wrap=True, strides=strides)
+            try:
+                st, pts = bland_altman(est[:, i], ref[:, i], wrap=True, strides=strides)
+            except TooFewPairsError:
+                continue  # the valid pairs lie in one stride: no statistic to stand behind
             stats.setdefault(j.name, {})[name] = st
             points.setdefault(j.name, {})[name] = pts
     return stats, points

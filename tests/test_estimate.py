@@ -213,3 +213,25 @@ def test_a_calibration_that_no_longer_fits_the_field_is_reported() -> None:
     moved = replace(rec, modules={**rec.modules, "pelvis": stronger})
     bad = analyse_recording(moved, calibrations=calibrations())
     assert any("M1" in n and "field norm" in n for n in bad.notes)
+
+
+def test_a_reference_with_two_valid_samples_leaves_its_agreement_out_not_the_analysis() -> None:
+    """A module whose reference quaternions are all invalid but two (a CSV with a broken
+    reference column): the analysis once raised "need at least 3 valid pairs" and the session
+    failed; now that agreement is left out, its note says why, and the rest stands."""
+    from dataclasses import replace
+
+    walk = session()
+    rec = walk.recording
+    shank = rec.modules["left_shank"]
+    assert shank.ref_quat is not None
+    broken = np.full_like(shank.ref_quat, np.nan)
+    broken[:2] = shank.ref_quat[:2]
+    rec = replace(rec, modules={**rec.modules,
+                                "left_shank": replace(shank, ref_quat=broken)})
+    result = analyse_recording(rec, calibrations=calibrations(), strides=walk.stride_ranges())
+    assert "left_shank" not in result.reference_agreement
+    assert "right_shank" in result.reference_agreement
+    assert any("no agreement with the reference" in n and "valid" in n for n in result.notes), \
+        result.notes
+    assert "left_knee" in result.joint_angles_deg
