@@ -185,13 +185,19 @@ def test_live_stop_makes_an_analysed_session(tmp_path: Path) -> None:
         assert not [p for p in check["problems"] if "gravity" in p], check["problems"]
         assert check["link"]["state"] == "open" and isinstance(check["problems"], list)
         assert all(m["field_check"] == [] for m in check["modules"].values())  # same field
+        # a recording of some length: one under a second is kept but not analysed (the
+        # check can pass on the first few frames of a stand)
+        deadline = time.monotonic() + 120
+        while (c.get("/api/live/status").json().get("time_s") or 0.0) < 2.0:
+            assert time.monotonic() < deadline, "the recording never reached 2 s"
+            time.sleep(0.1)
         assert c.post("/api/live/stop").json()["session_id"] == sid
         assert c.get("/api/live/check").status_code == 409
         assert c.post("/api/live/stop").status_code == 409
         from _server import wait_ready
 
         detail = wait_ready(c, sid)
-        assert detail["state"] == "ready", detail
+        assert detail["state"] == "ready", (detail.get("error"), detail)
         assert c.get(f"/api/sessions/{sid}/series", params={"kind": "euler"}).status_code == 200
 
 
