@@ -182,6 +182,7 @@ def test_a_recording_whose_page_was_closed_is_listed_as_recording_with_stop(
         stop = row.locator("button.stop-recording")
         expect(stop).to_be_visible()
         _shot(page, shots, "sessions-recording-row")
+        _until_recorded(srv, 2.0)  # a recording of some length: under 1 s is not analysed
         stop.click()
         expect(row.locator(".badge")).to_have_text(
             re.compile(r"^(finalising|analysing|ready)"), timeout=60_000)
