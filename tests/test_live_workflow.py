@@ -110,7 +110,9 @@ def _stopped(c: httpx.Client, after_first_frame: bool) -> dict[str, Any]:
     detail = wait_ready(c, sid)
     assert sid in {s["id"] for s in c.get("/api/sessions").json()}  # kept, whatever came
     if detail["state"] != "failed":
-        assert detail["timeline"]["t1"] >= 1.0, detail  # a busy machine let a second in
+        # a busy machine let a second in: n samples cover n periods, so the last one's time
+        # is one period (1/40 s at the live stream's rate) short of the 1 s the check needs
+        assert detail["timeline"]["t1"] >= 1.0 - 1 / 40 - 1e-9, detail
     return detail
 
 
