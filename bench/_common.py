@@ -5,7 +5,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -103,3 +103,38 @@ def settings_summary(settings: Any) -> str:
 def as_float64(*arrays: Any) -> list[FloatArray]:
     """C-contiguous float64 copies (what the C++/C peers require)."""
     return [np.ascontiguousarray(a, dtype=np.float64) for a in arrays]
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile (0–100) as the nearest sample: what a latency table prints."""
+    xs = sorted(values)
+    if not xs:
+        return float("nan")
+    return xs[min(len(xs) - 1, max(0, round(q / 100 * (len(xs) - 1))))]
+
+
+def proc_memory_kib(pid: int) -> dict[str, int]:
+    """A process's ``VmRSS`` and ``VmHWM`` (peak) from /proc, in KiB ({} once it is gone)."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return {}
+    out = {}
+    for line in lines:
+        key, _, value = line.partition(":")
+        if key in ("VmRSS", "VmHWM"):
+            out[key] = int(value.split()[0])
+    return out
+
+
+def first_data_frames(frames: Iterable[Any], n_data: int) -> Iterator[Any]:
+    """``frames`` (a looped device stream) up to and including its ``n_data``-th data frame."""
+    from hardware.frames import DataFrame
+
+    data = 0
+    for frame in frames:
+        yield frame
+        if isinstance(frame, DataFrame):
+            data += 1
+            if data == n_data:
+                return

@@ -32,6 +32,8 @@ if str(REPO_ROOT / "tests") not in sys.path:  # the real-server harness lives wi
 
 from _server import ServerProcess  # noqa: E402
 
+from bench._common import proc_memory_kib  # noqa: E402
+
 MIB = 1 << 20
 TARGET_MIB = 50.0
 BOUNDARY = "gaitdashbenchboundary"
@@ -41,18 +43,9 @@ ROWS = (("/api/auth/login", "multipart", False), ("/api/auth/login", "multipart"
         ("/api/auth/review", "multipart", False), ("/api/auth/tokens", "json", True))
 
 
-def _status(pid: int) -> dict[str, int]:
-    out = {}
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        key, _, value = line.partition(":")
-        if key in ("VmRSS", "VmHWM"):
-            out[key] = int(value.split()[0])  # kB
-    return out
-
-
 def rss_mib(pid: int) -> float:
     """The process's resident memory now (MiB)."""
-    return _status(pid)["VmRSS"] / 1024
+    return proc_memory_kib(pid)["VmRSS"] / 1024
 
 
 def reset_peak(pid: int) -> None:
@@ -62,7 +55,7 @@ def reset_peak(pid: int) -> None:
 
 def peak_mib(pid: int) -> float:
     """The peak resident memory since :func:`reset_peak` (MiB)."""
-    return _status(pid)["VmHWM"] / 1024
+    return proc_memory_kib(pid)["VmHWM"] / 1024
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,8 @@ if str(REPO_ROOT / "tests") not in sys.path:  # the real-server harness lives wi
 
 from _server import ServerProcess, wait_ready  # noqa: E402
 
+from bench._common import first_data_frames, percentile, proc_memory_kib  # noqa: E402
+
 TARGET_HEALTH_P99_MS = 100.0
 PROBE_EVERY_S = 0.02
 
@@ -58,31 +60,16 @@ def make_capture(minutes: float, seed: int = 0) -> bytes:
     as the bytes of a raw capture (AT mode)."""
     from fusion import synthetic
     from hardware.device import default_config, device_stream
-    from hardware.frames import DataFrame, FrameType
+    from hardware.frames import FrameType
     from hardware.protocol import encode_frame
 
     rec = synthetic.walk(seed=seed, profile="clean").recording
     cfg = default_config("at", stream_type=FrameType.RAW)
     n_data = round(minutes * 60 * cfg.sample_rate_hz / cfg.stream_divider)
     out = io.BytesIO()
-    data = 0
-    for frame in device_stream(rec, cfg, loop=True):
+    for frame in first_data_frames(device_stream(rec, cfg, loop=True), n_data):
         out.write(encode_frame(frame))
-        if isinstance(frame, DataFrame):
-            data += 1
-            if data == n_data:
-                break
     return out.getvalue()
-
-
-def _rss_kib(pid: int) -> int:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
 
 
 def _children(pid: int) -> list[int]:
@@ -98,7 +85,7 @@ def rss_mib(pid: int) -> float:
     todo, total = [pid], 0
     while todo:
         p = todo.pop()
-        total += _rss_kib(p)
+        total += proc_memory_kib(p).get("VmRSS", 0)
         todo += _children(p)
     return total / 1024
 
@@ -162,11 +149,6 @@ class Round:
     rss_after: float
 
 
-def _pct(values: Sequence[float], q: float) -> float:
-    s = sorted(values)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))] if s else float("nan")
-
-
 async def _burst(url: str, headers: dict[str, str], paths: list[str]
                  ) -> list[tuple[int, float]]:
     limits = httpx.Limits(max_connections=len(paths) + 8, max_keepalive_connections=0)
@@ -194,7 +176,7 @@ def run_round(srv: ServerProcess, name: str, paths: list[str]) -> Round:
     watch.join()
     codes = [c for c, _ in got]
     ok_times = [t for c, t in got if c == 200]
-    return Round(name, _pct(watch.health_ms, 0.5), _pct(watch.health_ms, 0.99),
+    return Round(name, percentile(watch.health_ms, 50), percentile(watch.health_ms, 99),
                  max(watch.health_ms), codes.count(200), codes.count(503),
                  len(codes) - codes.count(200) - codes.count(503),
                  statistics.median(ok_times) if ok_times else float("nan"),

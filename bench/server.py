@@ -44,6 +44,8 @@ if str(REPO_ROOT / "tests") not in sys.path:  # the real-server harness lives wi
 
 from _server import ServerProcess  # noqa: E402
 
+from bench._common import first_data_frames, percentile  # noqa: E402
+
 FRAME_RATE_HZ = 40.0  # AT mode: 200 Hz / 5
 POLL_S = 0.02
 TARGET_CAPTURE_S = 2.0
@@ -98,14 +100,9 @@ def make_inputs(minutes: float, seed: int = 0) -> Inputs:
 
     rec = synthetic.walk(seed=seed, profile="clean").recording
     n_data = round(minutes * 60 * FRAME_RATE_HZ)
-    frames: list[Frame] = []
-    data = 0
-    for frame in device_stream(rec, default_config("at"), loop=True):
-        frames.append(frame)
-        if isinstance(frame, DataFrame):
-            data += 1
-            if data == n_data:
-                break
+    frames: list[Frame] = list(first_data_frames(device_stream(rec, default_config("at"),
+                                                               loop=True), n_data))
+    data = sum(isinstance(f, DataFrame) for f in frames)
     capture = b"".join(encode_frame(f) for f in frames)
     csv = recording_to_csv(frames_to_recording(frames)).encode()
     return Inputs(capture, csv, data, len(frames) - data, minutes)
@@ -168,12 +165,6 @@ class _Load:
         """Whether [t0, t1] lies inside one upload-to-analysed window."""
         spans = self.windows + ([(self.current, now)] if self.current is not None else [])
         return any(a <= t0 and t1 <= b for a, b in spans)
-
-
-def _percentile(values: Sequence[float], q: float) -> float:
-    xs = sorted(values)
-    k = min(len(xs) - 1, max(0, round(q / 100 * (len(xs) - 1))))
-    return xs[k]
 
 
 def serial_latency(url: str, headers: dict[str, str], session_id: str, n: int) -> list[float]:
@@ -297,7 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             label = f"series joints/2000, {args.clients} clients + uploads"
             rows.append(Row(f"{label}: median", statistics.median(lat), "ms",
                             TARGET_SERIES_MEDIAN_MS))
-            rows.append(Row(f"{label}: p99", _percentile(lat, 99), "ms", TARGET_SERIES_P99_MS))
+            rows.append(Row(f"{label}: p99", percentile(lat, 99), "ms", TARGET_SERIES_P99_MS))
     print(f"{'measure':<50} {'value':>10}   {'target'}")
     print("-" * 76)
     for row in rows:

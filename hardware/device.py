@@ -8,7 +8,7 @@ configuration frame and LIVE frames (strapdown increments at the stream divider)
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +27,8 @@ from hardware.frames import (
 )
 from hardware.strapdown import strapdown_increments
 
-__all__ = ["XBEE_MODES", "default_config", "device_frames", "device_stream", "module_index"]
+__all__ = ["XBEE_MODES", "as_sent", "default_config", "device_frames", "device_stream",
+           "module_index"]
 
 #: XBee mode name → (configuration code, stream divider at 200 Hz): see PROTOCOL.md §1.
 XBEE_MODES: dict[str, tuple[int, int]] = {"at": (0, 5), "api1": (1, 6), "api2": (2, 6)}
@@ -152,28 +153,39 @@ def device_frames(recording: Recording, config: DeviceConfig) -> list[DataFrame]
     return frames
 
 
+def as_sent(timed: Iterable[tuple[int, DataFrame]], config: DeviceConfig, *,
+            config_every_s: float = 1.0) -> Iterator[Frame]:
+    """Data frames at their device times (µs, running on) as the device sends them: numbered
+    in sending order, the configuration first and every ``config_every_s``; the sequence
+    number (u16) and the device clock (u32 µs) wrap. The one numbering of every stream."""
+    seq = 0
+    next_config_us = 0
+    for now_us, f in timed:
+        if now_us >= next_config_us:
+            yield ConfigFrame(seq & 0xFFFF, now_us & 0xFFFFFFFF, config)
+            seq += 1
+            next_config_us = now_us + round(config_every_s * 1e6)
+        yield DataFrame(f.frame_type, seq & 0xFFFF, now_us & 0xFFFFFFFF, f.modules)
+        seq += 1
+
+
 def device_stream(recording: Recording, config: DeviceConfig, *, loop: bool = True,
                   config_every_s: float = 1.0) -> Iterator[Frame]:
-    """Frames as the device sends them: the configuration first and every ``config_every_s``,
-    then data; looping continues the sequence number (u16) and device clock (u32 µs), which
-    both wrap."""
+    """Frames as the device sends them (:func:`as_sent`); looping continues the sequence
+    number and the device clock."""
     one_pass = device_frames(recording, config)
     if not one_pass:
         return
     t = _sample_times(recording)
     period_us = round((t[-1] - t[0] + 1.0 / config.sample_rate_hz) * 1e6)
-    seq = 0
-    base_us = 0
-    next_config_us = 0
-    while True:
-        for f in one_pass:
-            now_us = base_us + f.timestamp_us
-            if now_us >= next_config_us:
-                yield ConfigFrame(seq & 0xFFFF, now_us & 0xFFFFFFFF, config)
-                seq += 1
-                next_config_us = now_us + round(config_every_s * 1e6)
-            yield DataFrame(f.frame_type, seq & 0xFFFF, now_us & 0xFFFFFFFF, f.modules)
-            seq += 1
-        if not loop:
-            return
-        base_us += period_us
+
+    def timed() -> Iterator[tuple[int, DataFrame]]:
+        base_us = 0
+        while True:
+            for f in one_pass:
+                yield base_us + f.timestamp_us, f
+            if not loop:
+                return
+            base_us += period_us
+
+    yield from as_sent(timed(), config, config_every_s=config_every_s)

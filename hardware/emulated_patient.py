@@ -22,9 +22,9 @@ import threading
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any, Final
 
-from hardware.device import device_frames
+from hardware.device import as_sent, device_frames
 from hardware.emulator import Emulator
-from hardware.frames import ConfigFrame, DataFrame, DeviceConfig, Frame
+from hardware.frames import DataFrame, DeviceConfig, Frame
 
 if TYPE_CHECKING:
     from fusion import CalibrationRecord
@@ -54,25 +54,21 @@ def patient_frames(recording: Recording, config: DeviceConfig, walk: threading.E
     protocol = [f for f in one_pass if f.timestamp_us >= walk_from_s * 1e6]
     if not stand or not protocol:
         raise ValueError("the recording is too short for its stand and its protocol")
-    seq = 0
-    now_us = 0
-    next_config_us = 0
-    k = 0
-    while True:
-        if walk.is_set():
-            walk.clear()
-            block, k = protocol, 0
-        else:
-            block = [stand[k % len(stand)]]
-            k += 1
-        for f in block:
-            if now_us >= next_config_us:
-                yield ConfigFrame(seq & 0xFFFF, now_us & 0xFFFFFFFF, config)
-                seq += 1
-                next_config_us = now_us + round(config_every_s * 1e6)
-            yield DataFrame(f.frame_type, seq & 0xFFFF, now_us & 0xFFFFFFFF, f.modules)
-            seq += 1
-            now_us += frame_us
+
+    def timed() -> Iterator[tuple[int, DataFrame]]:
+        now_us, k = 0, 0
+        while True:
+            if walk.is_set():
+                walk.clear()
+                block, k = protocol, 0
+            else:
+                block = [stand[k % len(stand)]]
+                k += 1
+            for f in block:
+                yield now_us, f
+                now_us += frame_us
+
+    yield from as_sent(timed(), config, config_every_s=config_every_s)
 
 
 class PatientEmulator(Emulator):

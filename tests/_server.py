@@ -178,6 +178,16 @@ def synthetic_capture(seed: int, mag_disturbance: Any = None) -> bytes:
                                                              loop=False))
 
 
+def upload_walk(client: httpx.Client, seed: int = 0) -> str:
+    """One synthetic walk uploaded as a raw capture (no subject): its session id, analysed."""
+    up = client.post("/api/sessions", files=[("file", ("w.cap",
+                                                        io.BytesIO(synthetic_capture(seed))))])
+    assert up.status_code == 202, up.text
+    sid = str(up.json()["id"])
+    assert wait_ready(client, sid)["state"] == "ready"
+    return sid
+
+
 def add_walk_sessions(client: httpx.Client, subjects: dict[str, tuple[int, float | None]]
                       ) -> dict[str, str]:
     """One analysed synthetic walk per subject code (``code: (seed, height_m)``), uploaded

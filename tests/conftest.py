@@ -16,7 +16,7 @@ import tempfile
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import pytest
 
@@ -128,3 +128,24 @@ def fresh_url(db_url: str, request: pytest.FixtureRequest, tmp_path: Path) -> It
     finally:
         pg.drop_database(server, name)
 
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    """Debian's Chromium, headless, with the closed-network flags, for one browser test
+    module (the browser modules import ``test_browser``, which skips them without it)."""
+    from playwright.sync_api import sync_playwright
+    from test_browser import CHROMIUM, CHROMIUM_ARGS
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Where the browser tests' screenshots go (``$GAITDASH_SCREENSHOTS``: CI keeps them)."""
+    from test_browser import screenshot_dir
+
+    return screenshot_dir(tmp_path_factory)

@@ -30,14 +30,11 @@ from typing import Any
 import numpy as np
 import pytest
 from _server import ServerProcess
-from playwright.sync_api import Browser, Page, expect, sync_playwright
+from playwright.sync_api import Browser, Page, expect
 from test_browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
     _shot,
     _wait_points,
     as_admin,
-    screenshot_dir,
     watched_page,
 )
 from test_mapping_browser import ANALYSIS_S, NEURA, NEURA_MAP, SHARED, choose, map_sensors
@@ -52,23 +49,10 @@ pytestmark = pytest.mark.skipif(len(NEURA) != 7, reason="../shared/data/neura-wa
 
 
 @pytest.fixture(scope="module")
-def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return screenshot_dir(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     srv = ServerProcess(tmp_path_factory.mktemp("fusion-page") / "data").start()
     yield srv
     srv.stop()
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
 
 
 @pytest.fixture

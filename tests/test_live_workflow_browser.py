@@ -22,14 +22,11 @@ import httpx
 import numpy as np
 import pytest
 from _server import ServerProcess, wait_ready
-from playwright.sync_api import Browser, Page, expect, sync_playwright
+from playwright.sync_api import Browser, Page, expect
 from test_browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
     _shot,
     _wait_points,
     as_admin,
-    screenshot_dir,
     watched_page,
 )
 
@@ -44,19 +41,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
                         args=["--emulator"]).start()
     yield srv
     srv.stop()
-
-
-@pytest.fixture(scope="module")
-def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return screenshot_dir(tmp_path_factory)  # where test_browser's go
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
 
 
 def _status(srv: ServerProcess) -> dict[str, Any]:

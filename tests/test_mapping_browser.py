@@ -19,8 +19,8 @@ from typing import Any
 
 import pytest
 from _server import ServerProcess
-from playwright.sync_api import Browser, Page, expect, sync_playwright
-from test_browser import CHROMIUM, CHROMIUM_ARGS, _shot, as_admin, screenshot_dir, watched_page
+from playwright.sync_api import Browser, Page, expect
+from test_browser import _shot, as_admin, watched_page
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 NEURA = sorted((SHARED / "neura-walk" / "imu").glob("S02-Trial-Walk-1-000_*.txt"))
@@ -39,23 +39,10 @@ pytestmark = pytest.mark.skipif(len(NEURA) != 7 or not all(p.exists() for p in E
 
 
 @pytest.fixture(scope="module")
-def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return screenshot_dir(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     srv = ServerProcess(tmp_path_factory.mktemp("mapping-browser") / "data").start()
     yield srv
     srv.stop()
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
 
 
 @pytest.fixture

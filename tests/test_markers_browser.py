@@ -10,14 +10,13 @@ The browser, its flags and the JavaScript-error watch are test_browser's (import
 
 from __future__ import annotations
 
-import io
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from _server import ServerProcess, synthetic_capture, wait_ready
-from playwright.sync_api import Browser, expect, sync_playwright
-from test_browser import CHROMIUM, CHROMIUM_ARGS, _wait_points, as_admin, watched_page
+from _server import ServerProcess, upload_walk
+from playwright.sync_api import Browser, expect
+from test_browser import _wait_points, as_admin, watched_page
 
 
 @pytest.fixture(scope="module")
@@ -25,21 +24,10 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ServerPro
     srv = ServerProcess(tmp_path_factory.mktemp("markers") / "data").start()
     try:
         with srv.client() as c:
-            up = c.post("/api/sessions", files=[("file", ("w.cap",
-                                                          io.BytesIO(synthetic_capture(0))))])
-            assert up.status_code == 202, up.text
-            assert wait_ready(c, up.json()["id"])["state"] == "ready"
-        yield srv, up.json()["id"]
+            session = upload_walk(c)
+        yield srv, session
     finally:
         srv.stop()
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
 
 
 def _store_events(srv: ServerProcess, session_id: str, events: list[dict[str, Any]]) -> None:

@@ -13,7 +13,6 @@ the session's detail now answers with a null time and an id to delete it by.
 
 from __future__ import annotations
 
-import io
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -21,7 +20,7 @@ from typing import Any
 
 import httpx
 import pytest
-from _server import ServerProcess, synthetic_capture, wait_ready
+from _server import ServerProcess, upload_walk
 
 NON_FINITE = ("NaN", "Infinity", "-Infinity", "1e999")
 
@@ -37,11 +36,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
     srv = ServerProcess(tmp_path_factory.mktemp("nonfinite") / "data").start()
     try:
         with srv.client() as c:
-            up = c.post("/api/sessions", files=[("file", ("w.cap",
-                                                          io.BytesIO(synthetic_capture(0))))])
-            assert up.status_code == 202, up.text
-            assert wait_ready(c, up.json()["id"])["state"] == "ready"
-        yield World(srv, up.json()["id"])
+            session = upload_walk(c)
+        yield World(srv, session)
     finally:
         srv.stop()
 

@@ -10,10 +10,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+
+from app.pg import _alive, _wait_gone  # the throwaway cluster's process checks
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,23 +42,6 @@ if __name__ == "__main__":
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has died
-
-
-def _wait_gone(pid: int, timeout_s: float = 60.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while _alive(pid):
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 def test_a_worker_dies_when_its_server_is_killed(tmp_path: Path) -> None:
     script = tmp_path / "server.py"
@@ -70,7 +54,7 @@ def test_a_worker_dies_when_its_server_is_killed(tmp_path: Path) -> None:
         assert _alive(worker)
         server.send_signal(signal.SIGKILL)
         server.wait(60)
-        assert _wait_gone(worker), f"worker {worker} outlived its killed server"
+        assert _wait_gone(worker, 60.0), f"worker {worker} outlived its killed server"
     finally:
         server.kill()
         server.wait(60)

@@ -19,16 +19,13 @@ from typing import Any
 import httpx
 import pytest
 from _server import ServerProcess, wait_ready
-from playwright.sync_api import Browser, Page, WebSocket, expect, sync_playwright
+from playwright.sync_api import Browser, Page, WebSocket, expect
 from test_browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
     _capture,
     _points,
     _shot,
     _wait_points,
     as_admin,
-    screenshot_dir,
     watched_page,
 )
 
@@ -71,19 +68,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ServerPro
         assert wait_ready(c, other)["state"] == "ready"
     yield srv, demo, other
     srv.stop()
-
-
-@pytest.fixture(scope="module")
-def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return screenshot_dir(tmp_path_factory)  # where test_browser's go
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
 
 
 def _fetch(page: Page, url: str, method: str = "GET", csrf: str | None = None

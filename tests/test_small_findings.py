@@ -18,7 +18,7 @@ from typing import Any
 import httpx
 import pytest
 import websockets
-from _server import ServerProcess, synthetic_capture, wait_ready
+from _server import ServerProcess, synthetic_capture, upload_walk, wait_ready
 
 VISER_PROTOCOL = "viser-v" + __import__("viser").__version__
 
@@ -36,11 +36,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[World]:
                         env={"GAITDASH_UPLOAD_RATE": "1000/600"}).start()
     try:
         with srv.client() as c:
-            up = c.post("/api/sessions", files=[("file", ("w.cap",
-                                                          io.BytesIO(synthetic_capture(0))))])
-            assert up.status_code == 202, up.text
-            assert wait_ready(c, up.json()["id"])["state"] == "ready"
-        yield World(srv, up.json()["id"])
+            session = upload_walk(c)
+        yield World(srv, session)
     finally:
         srv.stop()
 

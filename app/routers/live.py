@@ -129,12 +129,12 @@ def start_live(body: StartIn, request: Request, st: State, who: Clinician
     try:
         subject_id = _subject_id(st, who, body.subject_code)
         sid = m.start(port, body.xbee_mode or st.settings.xbee_mode, who.id, subject_id)
-        if not mine:
-            audit.record(st, who, "live_connect", None, request, port=port)
     except RuntimeError as e:
         raise ApiError(409, "live_busy", str(e)) from e
     except (OSError, ValueError) as e:
         raise ApiError(400, "bad_port", f"cannot start on {port}: {e}") from e
+    if not mine:
+        audit.record(st, who, "live_connect", None, request, port=port)
     audit.record(st, who, "live_start", sid, request, port=port)
     return {"session_id": sid, "port": port}
 
